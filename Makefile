@@ -1,0 +1,27 @@
+# The two commands a new user needs: `make demo` and `make test`. Both install first when needed.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install test demo bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: install
+	$(PY) -m pytest -q
+
+demo: install
+	$(VENV)/bin/morpheus perform --text "Kids are sitting by the door." --emotion happy --out out/demo
+
+bench: install
+	$(VENV)/bin/morpheus bench transport
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,1 @@
+"""The `morpheus` command line: one front door to every service, tool and benchmark."""

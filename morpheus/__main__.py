@@ -1,0 +1,3 @@
+from morpheus.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,85 @@
+"""`morpheus <verb> ...`: each verb lives in its own module with `add_arguments` and `run`.
+
+Verb modules import their heavy dependencies (torch, mediapipe, librosa) inside `run`, so that
+`morpheus record` on a Jetson without torch works, and `--help` is instant.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# verb -> (module, one-line help). Nested verbs ("bench transport") are handled by the module.
+VERBS: dict[str, tuple[str, str]] = {
+    "router": ("shared.commands.router", "run a Zenoh router in-process (for local use)"),
+    "up": ("shared.commands.up", "start a router and a set of services, stream their logs"),
+    "status": ("shared.commands.status", "ask running services for their status"),
+    "record": ("shared.commands.record", "record morpheus/** to MCAP"),
+    "replay": ("shared.commands.replay", "republish an MCAP recording"),
+    "log": ("shared.commands.log", "summarise or export an MCAP recording"),
+    "bench": ("shared.commands.bench", "benchmarks; each ends with one JSON line of figures"),
+    "actuation": ("services.actuation.cli", "run the actuation service (servo boards, 50 Hz)"),
+    "vision": ("services.vision.cli", "run the vision service (camera -> landmarks)"),
+    "inverse": ("services.inverse.cli", "run the inverse service (blendshapes -> motors)"),
+    "audio2bs": ("services.audio2bs.cli", "run audio2bs, or `audio2bs infer` offline"),
+    "twin": ("twin.cli", "run the digital twin (virtual servo boards + camera)"),
+    "babble": ("services.vision.babble_cli", "collect a motor-babbling dataset"),
+    "train": ("shared.commands.train", "train a model (selfmodel, inverse, audio2bs)"),
+    "eval": ("shared.commands.eval", "evaluate a model; ends with one JSON line of figures"),
+    "say": ("services.audio2bs.say_cli", "speak text with an emotion through audio2bs"),
+    "perform": ("shared.commands.perform", "a sentence spoken with emotion by the head"),
+    "plot": ("shared.commands.plot", "pictures for people: sweeps, blendshapes, poses"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    """The verbs whose module is installed (a Jetson install has no audio2bs, say)."""
+    verbs = {}
+    for verb, (mod, help_) in VERBS.items():
+        try:
+            found = importlib.util.find_spec(mod) is not None
+        except ModuleNotFoundError:
+            found = False
+        if found:
+            verbs[verb] = (mod, help_)
+    return verbs
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict]:
+    parser = argparse.ArgumentParser(prog="morpheus", description=__doc__.splitlines()[0])
+    parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+    sub = parser.add_subparsers(dest="verb", metavar="<verb>")
+    modules = {}
+    for verb, (mod_name, help_) in _available().items():
+        mod = importlib.import_module(mod_name)
+        p = sub.add_parser(verb, help=help_, description=(mod.__doc__ or help_).strip())
+        mod.add_arguments(p)
+        modules[verb] = mod
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+    from shared.service import setup_logging
+
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    if not args.verb:
+        parser.print_help()
+        return 2
+    setup_logging(args.log_level)
+    try:
+        return int(modules[args.verb].run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (ValueError, ConnectionError, FileNotFoundError, RuntimeError) as e:
+        # Our errors say what to do; a traceback would bury that. --log-level DEBUG shows it.
+        import logging
+
+        logging.getLogger("morpheus").debug("error", exc_info=True)
+        print(f"morpheus {args.verb}: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

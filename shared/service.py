@@ -1,0 +1,305 @@
+"""The service base every Morpheus service stands on.
+
+What it guarantees, so that no service has to remember it:
+- a liveliness token `morpheus/<robot>/alive/<service>` while the service runs;
+- a status queryable `morpheus/<robot>/status/<service>` (counters, uptime, config);
+- Zenoh callbacks only copy the payload into a bounded queue; a worker thread per subscription
+  decodes, validates and calls the handler, so no blocking work runs on Zenoh's threads and a slow
+  handler on one key never delays another (an e-stop is never stuck behind a motor frame);
+- a payload that fails validation is counted and logged (rate-limited), never fatal; a handler that
+  raises is counted and logged with its traceback, never fatal;
+- SIGINT/SIGTERM stop the service and close every Zenoh object within ~2 s.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any, Callable, Generic, TypeVar
+
+from shared.keys import Keys
+from shared.messages import DecodeError, Message
+from shared.wire import now_ns, packb
+from shared.zenoh_config import ZenohConfig, open_session
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger("morpheus.service")
+
+
+@dataclass(frozen=True)
+class SampleMeta:
+    key: str
+    received_ns: int  # wall clock at receipt (in the Zenoh callback)
+    zenoh_ns: int | None  # HLC timestamp of the sample, when it carries one
+
+
+class Counters:
+    """Thread-safe per-key counters: received, rejected, published, dropped, handler_errors."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._c: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+
+    def inc(self, what: str, key: str, n: int = 1) -> None:
+        with self._lock:
+            self._c[what][key] += n
+
+    def get(self, what: str, key: str | None = None) -> int:
+        with self._lock:
+            d = self._c.get(what, {})
+            return sum(d.values()) if key is None else d.get(key, 0)
+
+    def snapshot(self) -> dict[str, dict[str, int]]:
+        with self._lock:
+            return {w: dict(d) for w, d in self._c.items()}
+
+
+class _RateLimitedLog:
+    """At most one warning per key every `period` seconds, with the count suppressed meanwhile."""
+
+    def __init__(self, period: float = 5.0):
+        self.period, self._last, self._suppressed = period, {}, defaultdict(int)
+        self._lock = threading.Lock()
+
+    def warn(self, key: str, msg: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(key, -1e9) < self.period:
+                self._suppressed[key] += 1
+                return
+            self._last[key] = now
+            n, self._suppressed[key] = self._suppressed[key], 0
+        log.warning("%s%s", msg, f" (+{n} similar suppressed)" if n else "")
+
+
+class Publisher(Generic[M]):
+    """Encodes and publishes one schema on one key, counting what it sends."""
+
+    def __init__(self, service: "Service", key: str, schema: type[M], drop: bool):
+        import zenoh
+
+        self.key, self.schema, self._service = key, schema, service
+        cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+        self._pub = service.session.declare_publisher(key, congestion_control=cc)
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.schema):
+            raise TypeError(f"{self.key} carries {self.schema.__name__}, not {type(msg).__name__}")
+        self._pub.put(msg.encode())
+        self._service.counters.inc("published", self.key)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class _Subscription:
+    def __init__(self, service: "Service", key: str, schema: type[Message],
+                 handler: Callable[[Any, SampleMeta], None], queue_size: int):
+        self.service, self.key, self.schema, self.handler = service, key, schema, handler
+        self.q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.thread = threading.Thread(target=self._work, name=f"sub:{key}", daemon=True)
+        self.sub = None
+
+    def on_sample(self, sample) -> None:  # runs on a Zenoh thread: copy and hand off, nothing more
+        ts = sample.timestamp
+        item = (str(sample.key_expr), sample.payload.to_bytes(), now_ns(),
+                ts.get_time_as_ntp64().as_nanos() if ts is not None else None)
+        try:
+            self.q.put_nowait(item)
+        except queue.Full:  # keep the newest: drop the oldest waiting sample
+            try:
+                self.q.get_nowait()
+            except queue.Empty:
+                pass
+            self.service.counters.inc("dropped", self.key)
+            try:
+                self.q.put_nowait(item)
+            except queue.Full:
+                self.service.counters.inc("dropped", self.key)
+
+    def _work(self) -> None:
+        svc = self.service
+        while True:
+            item = self.q.get()
+            if item is None:
+                return
+            key, payload, rx_ns, z_ns = item
+            svc.counters.inc("received", self.key)
+            try:
+                msg = self.schema.decode(payload)
+            except DecodeError as e:
+                svc.counters.inc("rejected", self.key)
+                svc._badlog.warn(self.key, f"{svc.name}: rejected payload on {key}: {e}")
+                continue
+            try:
+                self.handler(msg, SampleMeta(key, rx_ns, z_ns))
+            except Exception:
+                svc.counters.inc("handler_errors", self.key)
+                log.exception("%s: handler for %s failed; the service keeps running",
+                              svc.name, key)
+
+    def stop(self) -> None:
+        try:
+            self.q.put_nowait(None)
+        except queue.Full:
+            try:
+                self.q.get_nowait()
+            except queue.Empty:
+                pass
+            self.q.put_nowait(None)
+
+
+class Service:
+    """Base class: subclass, set `name`, declare inputs/outputs in `setup()`, optionally override
+    `loop()` (default: wait for stop) and `teardown()`."""
+
+    name = "service"
+
+    def __init__(self, *, robot_id: str, zenoh: ZenohConfig, config: Any = None):
+        self.robot_id = robot_id
+        self.keys = Keys(robot_id)
+        self.zenoh_config = zenoh
+        self.config = config
+        self.counters = Counters()
+        self.stop_event = threading.Event()
+        self.started_at = time.monotonic()
+        self.session = None
+        self._subs: list[_Subscription] = []
+        self._pubs: list[Publisher] = []
+        self._badlog = _RateLimitedLog()
+        self._status_thread: threading.Thread | None = None
+        self._queries: queue.Queue = queue.Queue()  # status queries, answered off Zenoh's threads
+
+    # -- for subclasses ------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare subscriptions and publishers."""
+
+    def loop(self) -> None:
+        """The service's own work; return when `self.stop_event` is set."""
+        self.stop_event.wait()
+
+    def teardown(self) -> None:
+        """Release hardware and models (called on every exit path)."""
+
+    def extra_status(self) -> dict:
+        return {}
+
+    def subscribe(self, key: str, schema: type[M], handler: Callable[[M, SampleMeta], None],
+                  *, queue_size: int = 256) -> None:
+        sub = _Subscription(self, key, schema, handler, queue_size)
+        sub.thread.start()
+        sub.sub = self.session.declare_subscriber(key, sub.on_sample)
+        self._subs.append(sub)
+
+    def publisher(self, key: str, schema: type[M], *, drop: bool = False) -> Publisher[M]:
+        pub = Publisher(self, key, schema, drop)
+        self._pubs.append(pub)
+        return pub
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def status(self) -> dict:
+        cfg = self.config
+        if dataclasses.is_dataclass(cfg):
+            cfg = dataclasses.asdict(cfg)
+        return {"service": self.name, "robot": self.robot_id,
+                "uptime_s": time.monotonic() - self.started_at,
+                "counters": self.counters.snapshot(), "config": _plain(cfg),
+                **self.extra_status()}
+
+    def _serve_status(self) -> None:
+        while not self.stop_event.is_set():
+            try:
+                query = self._queries.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                query.reply(self.keys.status(self.name), packb(self.status()))
+            except Exception:
+                log.exception("%s: status reply failed", self.name)
+            finally:
+                query.drop()
+
+    def run(self) -> None:
+        """Open the session, declare everything, run `loop()`, close everything."""
+        self.session = open_session(self.zenoh_config)
+        token = queryable = None
+        try:
+            self.setup()
+            queryable = self.session.declare_queryable(self.keys.status(self.name),
+                                                       self._queries.put)
+            self._status_thread = threading.Thread(target=self._serve_status, name="status",
+                                                   daemon=True)
+            self._status_thread.start()
+            # Declared last: alive means ready to serve.
+            token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+            log.info("%s: running for robot %r", self.name, self.robot_id)
+            self.loop()
+        finally:
+            self.stop_event.set()
+            for obj in [token, queryable, *[s.sub for s in self._subs], *self._pubs]:
+                if obj is not None:
+                    try:
+                        obj.undeclare()
+                    except Exception:
+                        pass
+            for s in self._subs:
+                s.stop()
+            try:
+                self.teardown()
+            finally:
+                self.session.close()
+                log.info("%s: stopped", self.name)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+
+def _plain(obj: Any) -> Any:
+    """Make a config msgpack-safe (paths, enums, tuples -> str/list)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)
+
+
+def install_signal_handlers(stop: Callable[[], None]) -> None:
+    """SIGINT/SIGTERM call `stop` (once); a second signal exits at once."""
+    hits = {"n": 0}
+
+    def handler(signum, frame):
+        hits["n"] += 1
+        if hits["n"] > 1:
+            raise SystemExit(128 + signum)
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_until_signalled(service: Service) -> None:
+    install_signal_handlers(service.stop)
+    service.run()
+
+
+def query_status(session, keys: Keys, service: str, timeout: float = 2.0) -> dict | None:
+    """Ask a running service for its status; None if it does not answer."""
+    import msgpack
+
+    for reply in session.get(keys.status(service), timeout=timeout):
+        if reply.ok is not None:
+            return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+    return None
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")

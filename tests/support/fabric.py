@@ -1,0 +1,84 @@
+"""Test fabric: a real Zenoh router inside the test process, and real service subprocesses."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from shared.zenoh_config import ZenohConfig, open_session
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def in_process_router(port: int | None = None):
+    """Yields the router's endpoint; the router is a Zenoh session in this process."""
+    port = port or free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = open_session(ZenohConfig.router(endpoint))
+    try:
+        yield endpoint
+    finally:
+        session.close()
+
+
+@contextmanager
+def client_session(endpoint: str):
+    session = open_session(ZenohConfig.client(endpoint))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def spawn(args: list[str], endpoint: str | None = None, env: dict | None = None,
+          **kw) -> subprocess.Popen:
+    """A fresh interpreter (never a fork: Zenoh sessions do not survive fork)."""
+    full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+    if endpoint:
+        full_env["MORPHEUS_ZENOH_CONNECT"] = endpoint
+    return subprocess.Popen([sys.executable, *args], cwd=REPO, env=full_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def wait_alive(session, key: str, timeout: float = 30.0, proc: subprocess.Popen | None = None):
+    """Wait until a liveliness token matching `key` exists."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        replies = list(session.liveliness().get(key, timeout=0.5))
+        if any(r.ok is not None for r in replies):
+            return
+        if proc is not None and proc.poll() is not None:
+            out = proc.stdout.read() if proc.stdout else ""
+            raise AssertionError(f"process exited with {proc.returncode} before {key}:\n{out}")
+        time.sleep(0.1)
+    raise AssertionError(f"no liveliness token {key} within {timeout}s")
+
+
+def is_alive(session, key: str) -> bool:
+    return any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5))
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 5.0) -> tuple[int, str, float]:
+    """Send `sig`, return (returncode, output, seconds to exit)."""
+    t = time.monotonic()
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        return -9, out, time.monotonic() - t
+    return proc.returncode, out, time.monotonic() - t
