@@ -1,0 +1,156 @@
+"""Local launcher: a router and a chosen set of services as separate processes.
+
+Each process is a fresh interpreter (`python -m ...`), never a fork, since Zenoh sessions do not
+survive fork. The launcher waits for each service's liveliness token, streams every process's
+output with a `[name]` prefix, and on Ctrl-C (or when leaving the `with` block) sends SIGTERM to
+all, waits, then kills what is left.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+from shared.keys import Keys
+from shared.zenoh_config import ZenohConfig, open_session
+
+# Service name -> interpreter arguments that run it. The name is also its liveliness token's last
+# part.
+SERVICE_ARGV = {
+    "actuation": ["-m", "services.actuation"],
+    "vision": ["-m", "services.vision"],
+    "inverse": ["-m", "services.inverse"],
+    "audio2bs": ["-m", "services.audio2bs"],
+    "twin": ["-m", "twin"],
+    "recorder": ["-m", "morpheus", "record"],
+}
+
+
+class LaunchError(RuntimeError):
+    pass
+
+
+@dataclass
+class ProcessSpec:
+    name: str
+    argv: list[str]  # arguments after the interpreter, e.g. ["-m", "services.vision"]
+    alive: bool = True  # declares morpheus/<robot>/alive/<name> when ready
+    env: dict[str, str] = field(default_factory=dict)
+    ready_timeout: float = 60.0  # librosa/mediapipe/torch warm-up can take tens of seconds cold
+
+
+@dataclass
+class _Running:
+    spec: ProcessSpec
+    proc: subprocess.Popen
+    tail: deque
+    reader: threading.Thread
+
+
+class Launcher:
+    def __init__(self, robot_id: str, endpoint: str = "tcp/127.0.0.1:7447", *,
+                 start_router: bool = True, echo: Callable[[str], None] | None = None):
+        self.keys = Keys(robot_id)
+        self.endpoint = endpoint
+        self.start_router = start_router
+        self.echo = echo if echo is not None else (lambda line: print(line, flush=True))
+        self.running: list[_Running] = []
+        self.session = None
+
+    # -- processes -----------------------------------------------------------------------------
+    def _spawn(self, spec: ProcessSpec) -> _Running:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MORPHEUS_ZENOH_CONNECT": self.endpoint,
+               **spec.env}
+        proc = subprocess.Popen([sys.executable, *spec.argv], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                start_new_session=True)  # Ctrl-C reaches us, we stop them
+        tail: deque = deque(maxlen=40)
+
+        def pump():
+            for line in proc.stdout:
+                line = line.rstrip("\n")
+                tail.append(line)
+                self.echo(f"[{spec.name}] {line}")
+
+        reader = threading.Thread(target=pump, name=f"log:{spec.name}", daemon=True)
+        reader.start()
+        run = _Running(spec, proc, tail, reader)
+        self.running.append(run)
+        return run
+
+    def start(self, spec: ProcessSpec) -> None:
+        """Start one process and, if it declares liveliness, wait until it is alive."""
+        run = self._spawn(spec)
+        if spec.alive:
+            self.wait_alive(run)
+
+    def wait_alive(self, run: _Running) -> None:
+        key = self.keys.alive(run.spec.name)
+        deadline = time.monotonic() + run.spec.ready_timeout
+        while time.monotonic() < deadline:
+            if run.proc.poll() is not None:
+                raise LaunchError(f"{run.spec.name} exited with code {run.proc.returncode} before "
+                                  f"it was ready; its last lines:\n" + "\n".join(run.tail))
+            if any(r.ok is not None for r in self.session.liveliness().get(key, timeout=0.5)):
+                return
+            time.sleep(0.1)
+        raise LaunchError(f"{run.spec.name} did not declare {key} within "
+                          f"{run.spec.ready_timeout:.0f} s; its last lines:\n" + "\n".join(run.tail))
+
+    def check(self) -> None:
+        """Raise if any process has died."""
+        for run in self.running:
+            if run.proc.poll() is not None:
+                raise LaunchError(f"{run.spec.name} exited with code {run.proc.returncode}; its "
+                                  f"last lines:\n" + "\n".join(run.tail))
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def __enter__(self) -> "Launcher":
+        if self.start_router:
+            router = self._spawn(ProcessSpec("router", ["-m", "morpheus", "router", "--listen",
+                                                        self.endpoint], alive=False))
+            deadline = time.monotonic() + 20
+            while not any("router ready" in line for line in router.tail):
+                if router.proc.poll() is not None or time.monotonic() > deadline:
+                    self.stop_all()
+                    raise LaunchError("the router did not start:\n" + "\n".join(router.tail))
+                time.sleep(0.05)
+        self.session = open_session(ZenohConfig.client(self.endpoint))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop_all()
+
+    def stop_all(self, timeout: float = 5.0) -> dict[str, int]:
+        """SIGTERM in reverse start order (router last), then SIGKILL after `timeout`."""
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        codes = {}
+        for run in reversed(self.running):
+            if run.proc.poll() is None:
+                run.proc.send_signal(signal.SIGTERM)
+            try:
+                run.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.echo(f"[launcher] {run.spec.name} ignored SIGTERM for {timeout:.0f} s; killing")
+                run.proc.kill()
+                run.proc.wait()
+            run.reader.join(timeout=1)
+            codes[run.spec.name] = run.proc.returncode
+        self.running.clear()
+        return codes
+
+
+def service_spec(name: str, extra_args: list[str] | None = None,
+                 ready_timeout: float = 60.0) -> ProcessSpec:
+    if name not in SERVICE_ARGV:
+        raise LaunchError(f"unknown service {name!r}; services are {sorted(SERVICE_ARGV)}")
+    return ProcessSpec(name, [*SERVICE_ARGV[name], *(extra_args or [])],
+                       ready_timeout=ready_timeout)
