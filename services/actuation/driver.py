@@ -1,0 +1,239 @@
+"""Servo-board drivers over a serial port, behind one small interface.
+
+A driver owns one open port (anything with pyserial's `write`, `read`, `in_waiting`,
+`reset_input_buffer` and `close`) and turns raw command units per channel into the board's bytes.
+Vendor differences are data in `protocol.py`; the drivers only decide what to send when.
+"""
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from typing import Callable, Iterable, Mapping, Protocol as TypingProtocol
+
+from services.actuation import protocol as p
+from shared.robot_spec import Board, Protocol
+
+log = logging.getLogger("morpheus.actuation.driver")
+
+
+class SerialPort(TypingProtocol):
+    in_waiting: int
+
+    def write(self, data: bytes) -> int | None: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def reset_input_buffer(self) -> None: ...
+    def close(self) -> None: ...
+
+
+class BoardLost(ConnectionError):
+    """The board stopped answering or its port failed; reconnect and start over."""
+
+
+class ServoDriver(ABC):
+    """One servo board on one port."""
+
+    def __init__(self, board: Board, port: SerialPort):
+        self.board, self.port = board, port
+        self.bytes_sent = 0
+        self.frames_sent = 0
+        self._pending_query = False
+        self._reply = bytearray()
+
+    # -- what every board does -------------------------------------------------------------
+    @abstractmethod
+    def ping(self) -> None:
+        """Ask the board something it must answer; raise BoardLost if it does not."""
+
+    @abstractmethod
+    def frame_bytes(self, raw_by_channel: Mapping[int, float]) -> bytes:
+        """The bytes of one frame of targets (raw command units per channel)."""
+
+    @abstractmethod
+    def off_bytes(self, channels: Iterable[int]) -> bytes:
+        """The bytes that stop the pulses on these channels (servos go limp)."""
+
+    def configure(self, channels: Iterable[int]) -> None:
+        """Board-side settings sent once after each connect (none by default)."""
+
+    @abstractmethod
+    def health_query(self) -> tuple[bytes, int]:
+        """(query bytes, answer length) for the periodic check that the board still answers."""
+
+    def check_answer(self, answer: bytes) -> None:
+        """Look at a health answer (the Maestro's error bits, say)."""
+
+    # -- shared machinery -------------------------------------------------------------------
+    def _write(self, data: bytes) -> int:
+        if not data:
+            return 0
+        try:
+            self.port.write(data)
+        except (OSError, ValueError) as e:  # SerialException is an OSError; ValueError: closed
+            raise BoardLost(f"board {self.board.name}: write failed ({e})") from e
+        self.bytes_sent += len(data)
+        return len(data)
+
+    def _ask(self, query: bytes, n: int, what: str) -> bytes:
+        try:
+            self.port.reset_input_buffer()
+            self._write(query)
+            answer = self.port.read(n)
+        except (OSError, ValueError) as e:
+            raise BoardLost(f"board {self.board.name}: {what} failed ({e})") from e
+        if len(answer) != n:
+            raise BoardLost(f"board {self.board.name} on {self.board.port} did not answer {what} "
+                            f"(got {len(answer)} of {n} bytes): is it powered, on this port, and "
+                            f"set to the {self.board.protocol.value} protocol?")
+        return answer
+
+    def send(self, raw_by_channel: Mapping[int, float]) -> int:
+        n = self._write(self.frame_bytes(raw_by_channel))
+        self.frames_sent += 1
+        return n
+
+    def send_off(self, channels: Iterable[int]) -> int:
+        return self._write(self.off_bytes(channels))
+
+    def start_health_check(self) -> None:
+        """Send the health query now; `poll_health` collects the answer on later ticks."""
+        if self._pending_query:
+            return
+        query, _ = self.health_query()
+        try:
+            self.port.reset_input_buffer()
+        except (OSError, ValueError) as e:
+            raise BoardLost(f"board {self.board.name}: port failed ({e})") from e
+        self._reply.clear()
+        self._write(query)
+        self._pending_query = True
+
+    def poll_health(self) -> bool | None:
+        """Non-blocking: True once the answer is complete, None while waiting."""
+        if not self._pending_query:
+            return True
+        _, n = self.health_query()
+        try:
+            waiting = self.port.in_waiting
+            if waiting:
+                self._reply += self.port.read(min(waiting, n - len(self._reply)))
+        except (OSError, ValueError) as e:
+            raise BoardLost(f"board {self.board.name}: read failed ({e})") from e
+        if len(self._reply) < n:
+            return None
+        self._pending_query = False
+        self.check_answer(bytes(self._reply))
+        return True
+
+    def close(self) -> None:
+        try:
+            self.port.close()
+        except (OSError, ValueError) as e:
+            log.debug("board %s: close: %s", self.board.name, e)
+
+
+class MaestroDriver(ServoDriver):
+    """Pololu Maestro: compact protocol, or Pololu protocol (device number) for daisy chains.
+
+    Every frame is Set Multiple Targets over each run of consecutive channels; sending every tick
+    also keeps the board's serial timeout (a board setting, see `serial_timeout_ms`) from firing
+    while the host is alive."""
+
+    def __init__(self, board: Board, port: SerialPort, speed: int = 0, accel: int = 0):
+        super().__init__(board, port)
+        self.codec = p.MaestroCodec(board.device if board.protocol is Protocol.POLOLU else None)
+        self.speed, self.accel = speed, accel
+        self.last_errors = 0
+
+    def ping(self) -> None:
+        # Get Errors answers and clears the error flags, so a fresh start begins clean.
+        errors = p.decode_u16(self._ask(self.codec.get_errors(), 2, "Get Errors"))
+        if errors:
+            log.info("board %s: error flags 0x%04x at connect (cleared)", self.board.name, errors)
+
+    def configure(self, channels: Iterable[int]) -> None:
+        # Board-side speed/acceleration limits: a second guard behind the host's own limits.
+        data = bytearray()
+        for ch in channels:
+            data += self.codec.set_speed(ch, self.speed) + self.codec.set_acceleration(ch,
+                                                                                      self.accel)
+        self._write(bytes(data))
+
+    def frame_bytes(self, raw_by_channel: Mapping[int, float]) -> bytes:
+        return self.codec.frame({ch: p.quarter_us(self.board, raw)
+                                 for ch, raw in raw_by_channel.items()})
+
+    def off_bytes(self, channels: Iterable[int]) -> bytes:
+        return self.codec.frame({ch: 0 for ch in channels})  # target 0 = no pulses
+
+    def health_query(self) -> tuple[bytes, int]:
+        return self.codec.get_errors(), 2
+
+    def check_answer(self, answer: bytes) -> None:
+        errors = p.decode_u16(answer)
+        self.last_errors = errors
+        if errors & p.ERR_SERIAL_TIMEOUT:
+            log.warning("board %s reports its serial timeout fired: it sent the servos home",
+                        self.board.name)
+        elif errors:
+            log.warning("board %s reports error flags 0x%04x", self.board.name, errors)
+
+
+class Ssc32uDriver(ServoDriver):
+    """Lynxmotion SSC-32U: one ASCII group move per frame, only the channels that changed."""
+
+    def __init__(self, board: Board, port: SerialPort, move_ms: int = 20):
+        super().__init__(board, port)
+        self.move_ms = move_ms  # the group's T: spread each step over one tick
+        self._last: dict[int, int] = {}
+
+    def ping(self) -> None:
+        try:
+            self.port.reset_input_buffer()
+            self._write(p.SSC32U_VERSION_QUERY)
+            answer = self.port.read_until(b"\r")
+        except (OSError, ValueError) as e:
+            raise BoardLost(f"board {self.board.name}: VER failed ({e})") from e
+        if not answer.endswith(b"\r"):
+            raise BoardLost(f"board {self.board.name} on {self.board.port} did not answer VER: "
+                            f"is it powered, on this port, at {self.board.baud} baud?")
+        self._last.clear()  # after a reconnect every channel is sent again
+
+    def frame_bytes(self, raw_by_channel: Mapping[int, float]) -> bytes:
+        pulses = {ch: p.pulse_us(self.board, raw) for ch, raw in raw_by_channel.items()}
+        changed = {ch: us for ch, us in pulses.items() if self._last.get(ch) != us}
+        self._last.update(changed)
+        return p.ssc32u_group(changed, self.move_ms)
+
+    def off_bytes(self, channels: Iterable[int]) -> bytes:
+        chans = list(channels)
+        for ch in chans:
+            self._last.pop(ch, None)
+        return p.ssc32u_off(chans)
+
+    def health_query(self) -> tuple[bytes, int]:
+        return p.SSC32U_MOVING_QUERY, 1
+
+
+def open_serial(board: Board, timeout_s: float = 0.1):
+    """Open a board's port with pyserial (a real /dev/ttyACM0 or a twin pseudo-terminal)."""
+    import serial
+
+    try:
+        return serial.Serial(board.port, board.baud, timeout=timeout_s, write_timeout=timeout_s)
+    except (serial.SerialException, OSError) as e:
+        raise BoardLost(f"cannot open board {board.name!r} on {board.port}: {e}. Check the cable "
+                        f"and the port (ls /dev/ttyACM*), or override it with --set "
+                        f"ports={board.name}=/dev/...") from e
+
+
+def make_driver_factory(maestro_speed: int = 0, maestro_accel: int = 0, ssc_move_ms: int = 20,
+                        timeout_s: float = 0.1) -> Callable[[Board], ServoDriver]:
+    """A factory `board -> connected driver` over pyserial; what the service is given by default."""
+
+    def open_driver(board: Board) -> ServoDriver:
+        port = open_serial(board, timeout_s)
+        if board.protocol is Protocol.SSC32U:
+            return Ssc32uDriver(board, port, ssc_move_ms)
+        return MaestroDriver(board, port, maestro_speed, maestro_accel)
+
+    return open_driver

@@ -1,0 +1,158 @@
+"""The actuation service: motor frames, face positions and e-stops in; servo boards driven at 50 Hz;
+`servo/state` (the raw values actually sent) out every tick.
+
+Threads: the base's subscription workers hand inputs to the core under a lock (an e-stop has its
+own worker, so it is never queued behind motor frames); each board's connector opens ports and
+waits for first answers; the loop (this service's `loop`) ticks, and is the only writer to the
+boards.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from services.actuation.config import ActuationConfig
+from services.actuation.core import ActuationCore
+from services.actuation.driver import ServoDriver, make_driver_factory
+from services.actuation.protocol import check_bandwidth
+from services.actuation.supervisor import DISCONNECTED, RUNNING, STARTUP, WAITING, BoardLink
+from services.actuation.ticker import Ticker
+from shared.messages import Estop, FacePosition, MotorFrame, ServoState
+from shared.robot_spec import Board, RobotSpec
+from shared.service import SampleMeta, Service
+from shared.zenoh_config import ZenohConfig
+
+log = logging.getLogger("morpheus.actuation")
+
+
+def board_channels(spec: RobotSpec) -> dict[str, list[tuple[int, int]]]:
+    """board name -> [(index in spec.motor_ids, channel), ...]."""
+    out: dict[str, list[tuple[int, int]]] = {b.name: [] for b in spec.boards}
+    for i, m in enumerate(spec.motors):
+        out[m.board].append((i, m.channel))
+    return out
+
+
+def check_boards(spec: RobotSpec, cfg: ActuationConfig) -> dict[str, int]:
+    """The bandwidth check for every board: worst-case bytes per frame, or BandwidthError."""
+    return {b.name: check_bandwidth(b, [ch for _, ch in board_channels(spec)[b.name]],
+                                    cfg.rate_hz, cfg.max_link_share) for b in spec.boards}
+
+
+class ActuationService(Service):
+    name = "actuation"
+
+    def __init__(self, spec: RobotSpec, *, zenoh: ZenohConfig, config: ActuationConfig,
+                 open_driver: Callable[[Board], ServoDriver] | None = None):
+        spec = spec.with_ports(config.ports)
+        super().__init__(robot_id=spec.robot_id, zenoh=zenoh, config=config)
+        self.spec, self.cfg = spec, config
+        self.worst_bytes_per_frame = check_boards(spec, config)  # before any port is opened
+        self.core = ActuationCore(spec, config)
+        self._lock = threading.Lock()
+        open_driver = open_driver or make_driver_factory(
+            config.maestro_speed, config.maestro_accel, int(round(1000 / config.rate_hz)),
+            config.serial_timeout_s)
+        self.links: list[tuple[BoardLink, np.ndarray, list[tuple[int, int]]]] = []
+        for b in spec.boards:
+            chans = board_channels(spec)[b.name]
+            mask = np.zeros(len(spec.motors), dtype=bool)
+            mask[[i for i, _ in chans]] = True
+            link = BoardLink(b, [ch for _, ch in chans], open_driver,
+                             startup_hold_s=config.startup_hold_s,
+                             health_period_s=config.health_period_s,
+                             health_answer_s=config.health_answer_s,
+                             reconnect_min_s=config.reconnect_min_s,
+                             reconnect_max_s=config.reconnect_max_s)
+            self.links.append((link, mask, chans))
+        self.ticker = Ticker(config.rate_hz)
+        self.tick_count = 0
+        self.ids = np.array(spec.motor_ids, dtype=np.uint16)
+
+    # -- inputs (subscription worker threads) -----------------------------------------------
+    def setup(self) -> None:
+        self.state_pub = self.publisher(self.keys.servo_state, ServoState, drop=True)
+        self.subscribe(self.keys.estop, Estop, self.on_estop, queue_size=16)
+        self.subscribe(self.keys.motors, MotorFrame, self.on_motors, queue_size=512)
+        self.subscribe(self.keys.face, FacePosition, self.on_face, queue_size=16)
+        for link, _, _ in self.links:
+            link.start()
+
+    def on_motors(self, msg: MotorFrame, meta: SampleMeta) -> None:
+        with self._lock:
+            reason = self.core.on_motor_frame(msg, time.time_ns())
+        if reason is not None:
+            self.counters.inc("rejected", meta.key)
+            self._badlog.warn(f"reject:{reason}", f"actuation: rejected motor frame "
+                              f"{msg.utterance_id}#{msg.frame_index}: {reason}; keeping the last "
+                              f"good target")
+
+    def on_face(self, msg: FacePosition, meta: SampleMeta) -> None:
+        with self._lock:
+            self.core.on_face(msg, time.time_ns())
+
+    def on_estop(self, msg: Estop, meta: SampleMeta) -> None:
+        with self._lock:
+            self.core.on_estop(msg)
+
+    # -- the loop -----------------------------------------------------------------------------
+    def loop(self) -> None:
+        # Python hands the GIL over every 5 ms by default; a subscription thread decoding a frame
+        # flood could then hold the tick back by that much. 0.5 ms keeps the tick on time.
+        sys.setswitchinterval(0.0005)
+        while not self.stop_event.is_set():
+            self.ticker.wait()
+            self.tick_once()
+
+    def tick_once(self) -> None:
+        now_ns = time.time_ns()
+        restart = np.zeros(len(self.ids), dtype=bool)
+        for link, mask, _ in self.links:
+            if link.poll() or link.state == STARTUP:
+                restart |= mask  # power-up: hold the start pose, then ramp from it
+        with self._lock:
+            if restart.any():
+                self.core.restart_motors(restart)
+            out = self.core.tick(now_ns)
+        sent = np.zeros(len(self.ids), dtype=bool)
+        for link, mask, chans in self.links:
+            if not link.connected:
+                continue
+            if out.mode == "cut":
+                link.send_off()
+            else:
+                link.send({ch: out.raw[i] for i, ch in chans})
+            if link.connected and out.mode != "cut":
+                sent |= mask
+        states = {link.state for link, _, _ in self.links}
+        mode = out.mode
+        if mode not in ("estop", "cut"):
+            for state in (DISCONNECTED, WAITING, STARTUP):
+                if state in states:
+                    mode = state
+                    break
+        self.state_pub.put(ServoState(
+            tick=self.tick_count, motor_ids=self.ids[sent],
+            raw=np.clip(out.raw[sent], 0.0, 2000.0).astype(np.float32), mode=mode,
+            utterance_id=out.utterance_id, frame_time_s=out.frame_time_s, stamp_ns=now_ns))
+        self.tick_count += 1
+
+    def teardown(self) -> None:
+        # The ports close; a Maestro with its serial timeout set then sends its servos home.
+        for link, _, _ in self.links:
+            link.stop()
+
+    def extra_status(self) -> dict:
+        with self._lock:
+            core = self.core.status()
+        return {"actuation": {
+            **core, "ticks": self.ticker.ticks, "missed_ticks": self.ticker.missed,
+            **self.ticker.jitter_ms(),
+            "worst_bytes_per_frame": self.worst_bytes_per_frame,
+            "boards": {link.board.name: link.status() for link, _, _ in self.links},
+            "running": all(link.state == RUNNING for link, _, _ in self.links)}}

@@ -1,0 +1,95 @@
+"""The virtual servo board over a real pseudo-terminal, driven through pyserial."""
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from services.actuation import protocol as p
+from shared.robot_spec import Board, Protocol, load_spec
+from twin.servo_board import VirtualBoard, VirtualHead
+
+SPEC = load_spec()
+
+
+def wait_for(cond, timeout=2.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+@pytest.fixture
+def head(tmp_path):
+    with VirtualHead(SPEC, tmp_path / "ports", seed=3) as h:
+        yield h
+
+
+def test_no_pulses_until_commanded_then_servos_follow_the_bytes(head):
+    assert np.all(np.isnan(head.motor_positions_raw()))
+    with serial.Serial(head.ports["maestro24"], 115200, timeout=0.5) as port:
+        port.write(p.MaestroCodec().set_target(0, p.quarter_us(SPEC.board("maestro24"), 1234)))
+        assert wait_for(lambda: not np.isnan(head.motor_targets_raw()[0]) and head.settled())
+        pos = head.boards["maestro24"].positions_raw()
+        assert abs(pos[0] - 1234) <= 2.0
+        assert np.all(np.isnan(pos[1:]))
+        port.write(p.MaestroCodec().get_position(0))
+        assert p.decode_u16(port.read(2)) == 4 * (500 + 1234)
+
+
+def test_servo_speed_limit_makes_a_big_step_take_time(head):
+    board = head.boards["maestro24"]
+    with serial.Serial(head.ports["maestro24"], 115200, timeout=0.5) as port:
+        c = p.MaestroCodec()
+        port.write(c.set_target(3, p.quarter_us(board.board, 0)))
+        assert wait_for(lambda: board.targets_raw()[3] == 0 and board.settled())
+        t = time.monotonic()
+        port.write(c.set_target(3, p.quarter_us(board.board, 2000)))
+        time.sleep(0.1)
+        mid = board.positions_raw()[3]
+        assert 50 < mid < 1950  # on its way: ~5000 us/s at most
+        assert wait_for(board.settled)
+        assert time.monotonic() - t > 0.3
+
+
+def test_unplug_errors_the_open_port_and_replug_serves_the_same_link(head):
+    board = head.boards["maestro12"]
+    link = head.ports["maestro12"]
+    port = serial.Serial(link, 115200, timeout=0.2)
+    port.write(p.MaestroCodec().get_errors())
+    assert port.read(2) == b"\x00\x00"
+    board.unplug()
+    with pytest.raises(serial.SerialException):
+        port.write(p.MaestroCodec().get_errors())
+        port.read(2)
+    port.close()
+    with pytest.raises(serial.SerialException):
+        serial.Serial(link, 115200, timeout=0.2)
+    board.replug()
+    with serial.Serial(link, 115200, timeout=0.5) as again:
+        again.write(p.MaestroCodec().get_errors())
+        assert len(again.read(2)) == 2
+
+
+def test_board_serial_timeout_sends_servos_home_and_flags_it(head):
+    board = head.boards["maestro12"]  # serial_timeout_ms = 500 in the spec
+    with serial.Serial(head.ports["maestro12"], 115200, timeout=0.5) as port:
+        port.write(p.MaestroCodec().set_target(0, 6000))
+        assert wait_for(lambda: not np.isnan(board.positions_raw()[0]))
+        time.sleep(0.7)
+        assert np.isnan(board.positions_raw()[0])
+        port.write(p.MaestroCodec().get_errors())
+        assert p.decode_u16(port.read(2)) & p.ERR_SERIAL_TIMEOUT
+
+
+def test_ssc32u_board_on_a_pty_answers_version_and_moves(tmp_path):
+    ssc = Board("ssc", Protocol.SSC32U, "", 115200, 32)
+    with VirtualBoard(ssc, str(tmp_path / "ssc"), seed=1) as vb:
+        with serial.Serial(str(tmp_path / "ssc"), 115200, timeout=0.5) as port:
+            port.write(p.SSC32U_VERSION_QUERY)
+            assert port.read_until(b"\r").startswith(b"SSC32")
+            port.write(p.ssc32u_group({7: 1700}, 20))
+            assert wait_for(lambda: not np.isnan(vb.targets_raw()[7]) and vb.settled())
+            assert abs(vb.positions_raw()[7] - 1200) <= 2.0

@@ -1,0 +1,1 @@
+"""The digital twin: virtual servo boards, a face model and a camera."""
