@@ -1,0 +1,318 @@
+"""The twin's camera: renders the face by warping a real photograph with the face model's
+landmark displacements, fast enough for 30 fps.
+
+The warp is built once: a triangulation of the rest landmarks (plus fixed points on the image
+border) and, for every pixel of a 1/`grid_step` grid, its triangle and barycentric weights as one
+sparse (grid x 468) matrix. A frame is then one sparse product (468 displacements -> the grid), one
+fixed-point step that turns the forward displacement field into a backward one, an upscale and one
+`cv2.remap`. Appearance follows geometry: a dark mouth cavity with a strip of upper teeth opens
+between the inner lips, and a Lambert shading ratio (deformed vs rest mesh normals) is multiplied in.
+
+Two identities, both public-domain portraits shipped inside installed packages (no download):
+`hopper` (US Navy photograph of Grace Hopper, in matplotlib: closed mouth, calm face) and
+`astronaut` (NASA portrait in scikit-image; she smiles with teeth showing, so her rest face is made
+neutral first: inner lips closed onto each other, mouth corners lowered).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import sparse
+from scipy.spatial import Delaunay
+
+from shared.messages import NUM_LANDMARKS
+from twin.face_model import (LOWER_LIP_INNER, LOWER_LIP_OUTER, UPPER_LIP_INNER, UPPER_LIP_OUTER)
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+# Pairs across the mouth: upper inner lip point -> the lower inner lip point facing it.
+LIP_PAIRS = tuple(zip(UPPER_LIP_INNER, (78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308)))
+
+
+@dataclass(frozen=True)
+class Identity:
+    name: str
+    crop: tuple[int, int, int]  # x0, y0, side of the square cut from the photo (pixels)
+    neutralize: bool  # the photo is not a neutral face: close the lips, lower the smile first
+    source: str
+
+
+IDENTITIES = {
+    "hopper": Identity("hopper", (72, 40, 384), False,
+                       "matplotlib sample data grace_hopper.jpg (US Navy photograph, public domain)"),
+    "astronaut": Identity("astronaut", (125, 26, 200), True,
+                          "skimage.data.astronaut() (NASA portrait of Eileen Collins, public domain)"),
+}
+
+
+def load_photo(identity: Identity) -> np.ndarray:
+    """The identity's photograph as BGR uint8."""
+    if identity.name == "astronaut":
+        from skimage import data
+
+        rgb = data.astronaut()
+    elif identity.name == "hopper":
+        import matplotlib.cbook as cbook
+        import matplotlib.image as mimage
+
+        with cbook.get_sample_data("grace_hopper.jpg") as f:
+            rgb = mimage.imread(f, format="jpg")
+    else:
+        raise ValueError(f"unknown twin identity {identity.name!r}; known: {sorted(IDENTITIES)}")
+    return np.ascontiguousarray(rgb[..., :3][..., ::-1])
+
+
+def crop_photo(bgr: np.ndarray, identity: Identity, size: int) -> np.ndarray:
+    x0, y0, side = identity.crop
+    if y0 + side > bgr.shape[0] or x0 + side > bgr.shape[1]:
+        raise ValueError(f"identity {identity.name}: crop {identity.crop} leaves the photo "
+                         f"{bgr.shape[1]}x{bgr.shape[0]}")
+    return cv2.resize(bgr[y0:y0 + side, x0:x0 + side], (size, size),
+                      interpolation=cv2.INTER_CUBIC)
+
+
+class TwinCamera:
+    """Renders `image` (the rest face, BGR) deformed by per-landmark displacements in mm."""
+
+    def __init__(self, image: np.ndarray, rest_px: np.ndarray, mm_per_px: float,
+                 grid_step: int = 4, light: tuple[float, float, float] = (-0.35, -0.5, 1.0),
+                 shading: float = 1.0):
+        if rest_px.shape != (NUM_LANDMARKS, 3):
+            raise ValueError(f"rest_px must be (468, 3) (x, y, z in pixels), got {rest_px.shape}")
+        h, w = image.shape[:2]
+        if h % grid_step or w % grid_step:
+            raise ValueError(f"image size {w}x{h} must be a multiple of grid_step={grid_step}")
+        self.image, self.rest_px = np.ascontiguousarray(image), rest_px.astype(np.float64)
+        self.mm_per_px, self.step, self.shading = float(mm_per_px), grid_step, shading
+        self.size = (w, h)
+        # Fixed points: the image border and a ring well outside the face hold the warp in place.
+        border = _border_points(w, h, 12)
+        pts = np.vstack([self.rest_px[:, :2], border])
+        tri = Delaunay(pts)
+        gh, gw = h // grid_step, w // grid_step
+        gy, gx = np.mgrid[0:gh, 0:gw]
+        grid = np.stack([gx * grid_step + (grid_step - 1) / 2,
+                         gy * grid_step + (grid_step - 1) / 2], -1).reshape(-1, 2)
+        simplex = tri.find_simplex(grid)
+        inside = simplex >= 0
+        tr = tri.transform[simplex[inside]]  # (G, 3, 2)
+        b = np.einsum("gij,gj->gi", tr[:, :2], grid[inside] - tr[:, 2])
+        bary = np.column_stack([b, 1 - b.sum(1)])  # (G, 3)
+        verts = tri.simplices[simplex[inside]]  # (G, 3)
+        rows = np.repeat(np.flatnonzero(inside), 3)
+        cols, vals = verts.ravel(), bary.ravel()
+        keep = cols < NUM_LANDMARKS  # border points never move
+        self._W = sparse.csr_matrix((vals[keep], (rows[keep], cols[keep])),
+                                    shape=(gh * gw, NUM_LANDMARKS))
+        self._gshape = (gh, gw)
+        self._coarse = np.stack([gx, gy], -1).astype(np.float32)  # grid index coordinates
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        self._xx, self._yy = xx, yy
+        # Triangles among the landmarks only, for normals and shading.
+        faces = tri.simplices[(tri.simplices < NUM_LANDMARKS).all(1)]
+        self._faces = faces
+        self._light = np.asarray(light, np.float64) / np.linalg.norm(light)
+        self._rest_xyz = self._xyz(np.zeros((NUM_LANDMARKS, 3)))
+        self._rest_lambert = self._lambert(self._rest_xyz)
+
+    @property
+    def px_per_mm(self) -> float:
+        return 1.0 / self.mm_per_px
+
+    def _xyz(self, disp_mm: np.ndarray) -> np.ndarray:
+        """Mesh in pixels with z towards the camera (MediaPipe's z grows away from it)."""
+        xyz = self.rest_px * np.array([1.0, 1.0, -1.0])
+        return xyz + disp_mm * self.px_per_mm
+
+    def _lambert(self, xyz: np.ndarray) -> np.ndarray:
+        a, b, c = (xyz[self._faces[:, k]] for k in range(3))
+        fn = np.cross(b - a, c - a)
+        fn *= np.sign(fn[:, 2:3] + 1e-9)  # every face towards the camera
+        vn = np.zeros_like(xyz)
+        for k in range(3):
+            np.add.at(vn, self._faces[:, k], fn)
+        vn /= np.linalg.norm(vn, axis=1, keepdims=True) + 1e-9
+        return np.clip(vn @ self._light, 0.05, 1.0)
+
+    def landmarks_px(self, disp_mm: np.ndarray) -> np.ndarray:
+        """Where the displaced landmarks land in the image, (468, 2) pixels."""
+        return self.rest_px[:, :2] + disp_mm[:, :2] * self.px_per_mm
+
+    def render(self, disp_mm: np.ndarray) -> np.ndarray:
+        """One BGR frame of the face with the landmarks displaced by `disp_mm` (468, 3)."""
+        disp_mm = np.asarray(disp_mm, np.float64)
+        w, h = self.size
+        gh, gw = self._gshape
+        d_px = disp_mm[:, :2] * self.px_per_mm
+        fwd = (self._W @ d_px).reshape(gh, gw, 2).astype(np.float32)  # forward field on the grid
+        # Backward field: the pixel shown at p comes from q with q + D(q) = p; one fixed-point
+        # step q = p - D(p - D(p)) is within a pixel for displacements of a few grid cells.
+        probe = self._coarse - fwd / self.step
+        back = cv2.remap(fwd, probe[..., 0], probe[..., 1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+        full = cv2.resize(back, (w, h), interpolation=cv2.INTER_LINEAR)
+        out = cv2.remap(self.image, self._xx - full[..., 0], self._yy - full[..., 1],
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        if self.shading:
+            ratio = self._lambert(self._xyz(disp_mm)) / self._rest_lambert - 1.0
+            ratio = np.clip(ratio * self.shading, -0.25, 0.25)
+            r = (self._W @ ratio).reshape(gh, gw).astype(np.float32)
+            r = cv2.remap(r, probe[..., 0], probe[..., 1], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+            r = cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR)
+            out = np.clip(out * (1.0 + r[..., None]), 0, 255).astype(np.uint8)
+        self._mouth(out, disp_mm)
+        return out
+
+    def _mouth(self, out: np.ndarray, disp_mm: np.ndarray) -> None:
+        """Paint the opening between the inner lips: dark cavity, upper teeth (in place)."""
+        up_i, lo_i = [p[0] for p in LIP_PAIRS], [p[1] for p in LIP_PAIRS]
+        rest = self.rest_px[:, :2]
+        pos = self.landmarks_px(disp_mm)
+        upper = pos[up_i]
+        # The opening beyond the rest gap (a closed mouth at rest has lips touching).
+        lower = pos[lo_i] - (rest[lo_i] - rest[up_i])
+        lower[:, 1] = np.maximum(lower[:, 1], upper[:, 1])
+        gap = lower[:, 1] - upper[:, 1]
+        if gap.max() < 0.75:
+            return
+        x0, y0 = np.floor(np.minimum(upper.min(0), lower.min(0))).astype(int) - 3
+        x1, y1 = np.ceil(np.maximum(upper.max(0), lower.max(0))).astype(int) + 4
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, out.shape[1]), min(y1, out.shape[0])
+        if x1 <= x0 or y1 <= y0:
+            return
+        off = np.array([x0, y0])
+        shift = 8  # sub-pixel polygon coordinates for fillPoly
+        ring = np.vstack([upper, lower[::-1]]) - off
+        cav = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.fillPoly(cav, [np.round(ring * (1 << shift)).astype(np.int32)], 255, cv2.LINE_AA,
+                     shift)
+        teeth_h = np.minimum(gap * 0.45, 3.0 * self.px_per_mm)
+        band = np.vstack([upper, (upper + np.column_stack([np.zeros(len(gap)), teeth_h]))[::-1]])
+        teeth = np.zeros_like(cav)
+        cv2.fillPoly(teeth, [np.round((band - off) * (1 << shift)).astype(np.int32)], 255,
+                     cv2.LINE_AA, shift)
+        teeth = np.minimum(teeth, cav)
+        a = cv2.GaussianBlur(cav, (3, 3), 0).astype(np.float32)[..., None] / 255.0
+        t = teeth.astype(np.float32)[..., None] / 255.0
+        color = (1 - t) * np.array([28, 22, 40], np.float32) + t * np.array([200, 208, 214],
+                                                                            np.float32)
+        roi = out[y0:y1, x0:x1].astype(np.float32)
+        out[y0:y1, x0:x1] = (roi * (1 - a) + color * a).astype(np.uint8)
+
+
+def _border_points(w: int, h: int, n: int) -> np.ndarray:
+    t = np.linspace(0, 1, n, endpoint=False)
+    top = np.column_stack([t * (w - 1), np.zeros(n)])
+    right = np.column_stack([np.full(n, w - 1), t * (h - 1)])
+    bottom = np.column_stack([(1 - t) * (w - 1), np.full(n, h - 1)])
+    left = np.column_stack([np.zeros(n), (1 - t) * (h - 1)])
+    return np.vstack([top, right, bottom, left])
+
+
+# -- building an identity's rest face ---------------------------------------------------------
+
+def neutralizing_displacement(lm_px: np.ndarray) -> np.ndarray:
+    """Pixel displacements (468, 2) that close a smiling, open mouth: the inner lips meet half way,
+    the lips follow, the mouth corners come in and down, the chin follows the lower lip."""
+    d = np.zeros((NUM_LANDMARKS, 2))
+    xy = lm_px[:, :2]
+    for u, lo in LIP_PAIRS:
+        mid = (xy[u] + xy[lo]) / 2
+        d[u] = mid - xy[u]
+        d[lo] = mid - xy[lo]
+    lower_shift = d[[lo for _, lo in LIP_PAIRS], 1].mean()
+    upper_shift = d[[u for u, _ in LIP_PAIRS], 1].mean()
+    for i in LOWER_LIP_OUTER[1:-1]:
+        d[i, 1] = lower_shift
+    for i in UPPER_LIP_OUTER[1:-1]:
+        d[i, 1] = upper_shift
+    width = np.linalg.norm(xy[61] - xy[291])
+    centre = (xy[61] + xy[291]) / 2
+    for c in (61, 291, 78, 308):
+        d[c] += (centre - xy[c]) * 0.06 + np.array([0.0, 0.035 * width])
+    moved = np.flatnonzero(np.abs(d).sum(1) > 0)
+    # The rest of the lower face follows with a falloff (skin between lip and chin stretches).
+    chin_y = xy[152, 1]
+    for i in range(NUM_LANDMARKS):
+        if i in moved or xy[i, 1] < xy[13, 1]:
+            continue
+        dist = np.linalg.norm(xy[moved] - xy[i], axis=1)
+        k = np.exp(-0.5 * (dist / (0.12 * width * 3)) ** 2)
+        if k.sum() > 1e-6 and xy[i, 1] <= chin_y:
+            d[i] = (k[:, None] * d[moved]).sum(0) / (k.sum() + 1.0)
+    return d
+
+
+def neutral_photo(img: np.ndarray, lm_px: np.ndarray) -> np.ndarray:
+    """A smiling, open-mouthed photo made neutral: the teeth between the inner lips painted over
+    from the lips around them, then the lips closed and the corners lowered by a warp."""
+    ring = np.array([lm_px[i, :2] for i in UPPER_LIP_INNER + LOWER_LIP_INNER[1:-1]])
+    mask = np.zeros(img.shape[:2], np.uint8)
+    cv2.fillPoly(mask, [np.round(ring).astype(np.int32)], 255)
+    mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
+    filled = cv2.inpaint(img, mask, 7, cv2.INPAINT_TELEA)
+    d = neutralizing_displacement(lm_px)
+    return TwinCamera(filled, lm_px, 1.0, shading=0.0).render(
+        np.column_stack([d, np.zeros(NUM_LANDMARKS)]))
+
+
+def detect_landmarks(bgr: np.ndarray) -> np.ndarray | None:
+    """(468, 3) x, y, z in pixels from MediaPipe FaceMesh on one image, or None (twin assets only:
+    the vision service has its own detector)."""
+    import mediapipe as mp
+
+    with mp.solutions.face_mesh.FaceMesh(static_image_mode=True, max_num_faces=1,
+                                         refine_landmarks=False) as fm:
+        res = fm.process(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    if not res.multi_face_landmarks:
+        return None
+    h, w = bgr.shape[:2]
+    return np.array([(p.x * w, p.y * h, p.z * w) for p in res.multi_face_landmarks[0].landmark])
+
+
+def build_rest_face(identity: Identity, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rest image BGR, rest landmarks (468, 3) px) of an identity at `size`x`size`."""
+    img = crop_photo(load_photo(identity), identity, size)
+    lm = detect_landmarks(img)
+    if lm is None:
+        raise RuntimeError(f"MediaPipe finds no face in the {identity.name} crop {identity.crop}")
+    if identity.neutralize:
+        img = neutral_photo(img, lm)
+        lm2 = detect_landmarks(img)
+        if lm2 is None:
+            raise RuntimeError(f"MediaPipe finds no face in the neutralized {identity.name}")
+        lm = lm2
+    return img, lm
+
+
+def rest_face(identity: str | Identity, size: int = 480) -> tuple[np.ndarray, np.ndarray]:
+    """The identity's rest image and landmarks; the landmarks are cached under twin/assets/ (the
+    detection is deterministic, and the twin then runs without MediaPipe)."""
+    ident = IDENTITIES[identity] if isinstance(identity, str) else identity
+    path = ASSETS / f"{ident.name}-{size}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            lm, photo_lm = z["rest_px"], z["photo_px"]
+        img = crop_photo(load_photo(ident), ident, size)
+        if ident.neutralize:
+            img = neutral_photo(img, photo_lm)
+        return img, lm
+    img0 = crop_photo(load_photo(ident), ident, size)
+    photo_lm = detect_landmarks(img0)
+    img, lm = build_rest_face(ident, size)
+    ASSETS.mkdir(exist_ok=True)
+    np.savez(path, rest_px=lm.astype(np.float64), photo_px=photo_lm.astype(np.float64))
+    return img, lm
+
+
+def time_render(cam: TwinCamera, disps: list[np.ndarray]) -> float:
+    """Mean ms per rendered frame over `disps`."""
+    t = time.perf_counter()
+    for d in disps:
+        cam.render(d)
+    return (time.perf_counter() - t) * 1000 / len(disps)
