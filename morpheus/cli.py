@@ -19,6 +19,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "replay": ("shared.commands.replay", "republish an MCAP recording"),
     "log": ("shared.commands.log", "summarise or export an MCAP recording"),
     "bench": ("shared.commands.bench", "benchmarks; each ends with one JSON line of figures"),
+    "deploy": ("shared.commands.deploy", "prepare a two-host deployment (configs, ACL, TLS)"),
     "actuation": ("services.actuation.cli", "run the actuation service (servo boards, 50 Hz)"),
     "vision": ("services.vision.cli", "run the vision service (camera -> landmarks)"),
     "inverse": ("services.inverse.cli", "run the inverse service (blendshapes -> motors)"),

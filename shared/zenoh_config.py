@@ -67,6 +67,16 @@ class ZenohConfig:
     def client(cls, connect: str | tuple[str, ...] = DEFAULT_ROUTER, **kw) -> "ZenohConfig":
         return cls(mode="client", connect=_endpoints(connect), **kw)
 
+    @classmethod
+    def from_file(cls, path: str | Path) -> "ZenohConfig":
+        """Mode, endpoints and scouting exactly as a JSON5 Zenoh config file sets them."""
+        if not Path(path).is_file():
+            raise ZenohConfigError(f"Zenoh config file {path} does not exist")
+        values = _file_base(str(path))
+        if values.get("mode", "client") == "client":
+            values.setdefault("connect", (DEFAULT_ROUTER,))
+        return cls(config_file=str(path), **values)
+
     def with_env(self, env: dict[str, str] | None = None) -> "ZenohConfig":
         env = os.environ if env is None else env
         changes: dict = {}
@@ -115,10 +125,42 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "clie
     parser.set_defaults(_zenoh_default_mode=default_mode)
 
 
+def _file_base(path: str) -> dict:
+    """mode/endpoints/scouting as the JSON5 file sets them, so that flags override the file and
+    the file overrides our defaults (not the other way round)."""
+    import zenoh
+
+    conf = zenoh.Config.from_file(path)
+    got = {}
+    mode = json.loads(conf.get_json("mode"))
+    if mode:
+        got["mode"] = mode
+    for field_name, key in (("connect", "connect/endpoints"), ("listen", "listen/endpoints")):
+        value = json.loads(conf.get_json(key))
+        if isinstance(value, list):
+            got[field_name] = tuple(value)
+    multicast = json.loads(conf.get_json("scouting/multicast/enabled"))
+    if isinstance(multicast, bool):
+        got["multicast_scouting"] = multicast
+    return got
+
+
 def zenoh_config_from_args(args: argparse.Namespace,
                            env: dict[str, str] | None = None) -> ZenohConfig:
+    env = os.environ if env is None else env
     mode = getattr(args, "_zenoh_default_mode", "client")
-    base = (ZenohConfig.router() if mode == "router" else ZenohConfig()).with_env(env)
+    base = ZenohConfig.router() if mode == "router" else ZenohConfig()
+    config_file = args.zenoh_config or env.get(ENV_PREFIX + "CONFIG")
+    if config_file:
+        if not Path(config_file).is_file():
+            raise ZenohConfigError(f"Zenoh config file {config_file} does not exist")
+        file_values = _file_base(config_file)
+        if file_values.get("mode") == "client" and not file_values.get("connect"):
+            file_values.pop("connect", None)  # keep our default router endpoint
+        if file_values.get("mode") in (None, "client") and "listen" in file_values:
+            file_values["listen"] = ()
+        base = replace(base, config_file=config_file, **file_values)
+    base = base.with_env(env)
     changes: dict = {}
     if args.mode:
         changes["mode"] = args.mode
@@ -126,11 +168,9 @@ def zenoh_config_from_args(args: argparse.Namespace,
         changes["connect"] = _endpoints(args.connect)
     if args.listen is not None:
         changes["listen"] = _endpoints(args.listen)
-    if args.zenoh_config:
-        changes["config_file"] = args.zenoh_config
     if args.multicast:
         changes["multicast_scouting"] = True
-    if changes.get("mode") == "router" and "connect" not in changes:
+    if changes.get("mode") == "router" and "connect" not in changes and not config_file:
         changes["connect"] = ()
     return replace(base, **changes)
 

@@ -77,3 +77,14 @@ def test_zenoh_config_file_is_the_base_and_fields_override_it(tmp_path):
 
     got = json.loads(conf.get_json("scouting/multicast/enabled"))
     assert got is False and json.loads(conf.get_json("mode")) == "client"
+
+
+def test_a_router_config_file_keeps_its_endpoints_unless_flags_say_otherwise(tmp_path):
+    f = tmp_path / "r.json5"
+    f.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:9100"] },'
+                 ' connect: { endpoints: ["tcp/127.0.0.1:9200"] } }')
+    cfg = zenoh_config_from_args(_parse(["--zenoh-config", str(f)], mode="router"), env={})
+    assert cfg.listen == ("tcp/127.0.0.1:9100",) and cfg.connect == ("tcp/127.0.0.1:9200",)
+    cfg = zenoh_config_from_args(_parse(["--zenoh-config", str(f), "--listen",
+                                         "tcp/127.0.0.1:9300"], mode="router"), env={})
+    assert cfg.listen == ("tcp/127.0.0.1:9300",)

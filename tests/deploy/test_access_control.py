@@ -1,0 +1,70 @@
+"""The generated deployment really enforces who may move the head: two routers linked over TLS,
+clients authenticated by the generated credentials, deny-by-default access control."""
+import threading
+import time
+
+import pytest
+
+from shared.deploy import IDENTITY_HOST, PUBLISHES, generate
+from shared.zenoh_config import ZenohConfig, open_session
+from tests.support.fabric import free_port
+
+ROBOT = "morpheus"
+
+
+@pytest.fixture(scope="module")
+def deployment(tmp_path_factory):
+    out = tmp_path_factory.mktemp("deploy")
+    ports = {"gpu": free_port(), "jetson": free_port()}
+    bundle = generate(out, ROBOT, gpu_host="127.0.0.1", link_port=free_port(),
+                      local_listen={h: f"tcp/127.0.0.1:{p}" for h, p in ports.items()})
+    routers = [open_session(ZenohConfig.from_file(bundle.router(h))) for h in ("gpu", "jetson")]
+    clients = {}
+    for ident, host in IDENTITY_HOST.items():
+        clients[ident] = open_session(ZenohConfig.client(f"tcp/127.0.0.1:{ports[host]}",
+                                                         config_file=str(bundle.client(ident))))
+    time.sleep(1.0)  # routers link over TLS
+    yield bundle, ports, clients
+    for s in [*clients.values(), *routers]:
+        s.close()
+
+
+def _delivered(clients, publisher, subscriber, suffix) -> bool:
+    key = f"morpheus/{ROBOT}/{suffix}"
+    got = threading.Event()
+    sub = clients[subscriber].declare_subscriber(key, lambda s: got.set())
+    time.sleep(0.3)
+    for _ in range(3):
+        clients[publisher].put(key, b"x")
+        if got.wait(0.4):
+            break
+    sub.undeclare()
+    return got.is_set()
+
+
+def test_only_inverse_may_command_motors_across_the_host_link(deployment):
+    _, _, clients = deployment
+    assert _delivered(clients, "inverse", "actuation", "face/motors")
+    for impostor in ("vision", "audio2bs", "operator", "recorder"):
+        assert not _delivered(clients, impostor, "actuation", "face/motors"), impostor
+
+
+def test_only_actuation_may_publish_servo_state(deployment):
+    _, _, clients = deployment
+    assert _delivered(clients, "actuation", "recorder", "servo/state")
+    assert not _delivered(clients, "inverse", "recorder", "servo/state")
+    assert not _delivered(clients, "twin", "recorder", "servo/state")
+
+
+def test_each_identity_reaches_the_other_host_with_what_it_produces(deployment):
+    _, _, clients = deployment
+    assert _delivered(clients, "operator", "actuation", "servo/estop")
+    assert _delivered(clients, "audio2bs", "inverse", "face/blendshapes")
+    assert _delivered(clients, "vision", "recorder", "vision/landmarks")
+    assert PUBLISHES["inverse"] == ("face/motors",)
+
+
+def test_a_client_without_credentials_cannot_connect(deployment):
+    _, ports, _ = deployment
+    with pytest.raises(ConnectionError):
+        open_session(ZenohConfig.client(f"tcp/127.0.0.1:{ports['jetson']}"))
