@@ -58,7 +58,7 @@ class ActuationCore:
         self.dt = 1.0 / cfg.rate_hz
         self.lag_ns = int(cfg.servo_lag_s * NS)
         self.watchdog_ns = int(cfg.watchdog_s * NS)
-        self._watchdog_speed = np.full(len(self.ids), cfg.watchdog_speed_raw_s)
+        self._watchdog_speed = np.full(len(self.ids), float(cfg.watchdog_speed_raw_s))
 
     # -- inputs -------------------------------------------------------------------------------
     def on_motor_frame(self, frame: MotorFrame, now_ns: int) -> str | None:

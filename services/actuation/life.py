@@ -49,7 +49,7 @@ class Life:
         self.micro = np.zeros(2)
         self.idle_goal = np.zeros(2)
         self.next_micro = self.next_idle = 0.0
-        self.next_blink = self._blink_gap(0.0)
+        self.next_blink: float | None = None  # set on the first update: times are wall clock
         self.blink_until = -1.0
         self.face: FacePosition | None = None
         self.face_at = -1e9
@@ -91,6 +91,8 @@ class Life:
         self.neck += np.clip(neck_goal - self.neck, -0.3 * speed * dt, 0.3 * speed * dt)
 
         out: dict[int, float] = {}
+        if self.next_blink is None:
+            self.next_blink = self._blink_gap(now_s)
 
         def put(mid: int | None, offset: float) -> None:
             if mid is not None:

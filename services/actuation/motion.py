@@ -165,13 +165,16 @@ class Limiter:
         vmax = self.max_speed if speed is None else np.minimum(self.max_speed, speed)
         a = self.max_accel
         d = target - self.pos
-        # The fastest speed from which we can still stop at the target, and no faster than vmax.
-        v_stop = np.sqrt(2.0 * a * np.abs(d))
+        # The fastest speed from which discrete steps of a*dt deceleration still stop at the
+        # target (v^2/2a + v*dt/2 <= |d|), planned with 80% of `a` so the last, clamped step
+        # stays within the limit too; and no faster than vmax.
+        ab = 0.8 * a
+        v_stop = ab * (np.sqrt(dt * dt / 4.0 + 2.0 * np.abs(d) / ab) - dt / 2.0)
         want = np.sign(d) * np.minimum(np.minimum(vmax, v_stop), np.abs(d) / dt)
         v = np.clip(want, self.vel - a * dt, self.vel + a * dt)
         new = self.pos + v * dt
         # Never step past the target (discrete braking can overshoot by a fraction of a step).
-        past = np.sign(target - new) * np.sign(d) < 0
+        past = (np.sign(target - new) * np.sign(d) <= 0) & (d != 0)
         new = np.where(past, target, new)
         v = np.where(past, 0.0, v)
         self.pos, self.vel = new, v

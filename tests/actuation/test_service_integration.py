@@ -1,0 +1,229 @@
+"""The actuation service in its own process, over an in-process Zenoh router, driving virtual
+servo boards on real pseudo-terminals through pyserial."""
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from shared.keys import Keys
+from shared.messages import Estop, MotorFrame, ServoState
+from shared.robot_spec import load_spec
+from shared.service import query_status
+from shared.wire import now_ns
+from tests.support.fabric import REPO, client_session, in_process_router, spawn, stop, wait_alive
+from twin.servo_board import VirtualHead
+
+SPEC = load_spec()
+K = Keys(SPEC.robot_id)
+EXPR = np.array(SPEC.expression_ids, np.uint16)
+IDX = {mid: i for i, mid in enumerate(SPEC.motor_ids)}
+START = np.array([m.start for m in SPEC.motors], dtype=np.float64)
+
+
+class States:
+    """Every servo/state the service publishes, with the time it arrived."""
+
+    def __init__(self, session):
+        self.items: list[tuple[int, ServoState]] = []
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber(K.servo_state, self._on)
+
+    def _on(self, sample):
+        msg = ServoState.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.items.append((now_ns(), msg))
+
+    def since(self, t_ns: int) -> list[ServoState]:
+        with self.lock:
+            return [m for t, m in self.items if m.stamp_ns >= t_ns]
+
+    def last(self) -> ServoState:
+        with self.lock:
+            return self.items[-1][1]
+
+    def wait_mode(self, mode: str, timeout: float = 5.0) -> ServoState:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if self.items and self.items[-1][1].mode == mode:
+                    return self.items[-1][1]
+            time.sleep(0.01)
+        raise AssertionError(f"servo/state never reached {mode!r}; last: "
+                             f"{self.items[-1][1].mode if self.items else None}")
+
+
+@pytest.fixture
+def rig(tmp_path):
+    with in_process_router() as ep, client_session(ep) as session, \
+            VirtualHead(SPEC, tmp_path / "ports", seed=7) as head:
+        ports = ",".join(f"{k}={v}" for k, v in head.ports.items())
+        proc = spawn(["-m", "services.actuation", "--set", f"ports={ports}",
+                      "--set", "watchdog_s=0.4", "--set", "watchdog_speed_raw_s=2000",
+                      "--set", "reconnect_max_s=0.5"], ep)
+        states = States(session)
+        try:
+            wait_alive(session, K.alive("actuation"), proc=proc)
+            states.wait_mode("watchdog")  # both boards answered; idle at the start pose
+            yield session, head, states, proc
+        finally:
+            states.sub.undeclare()
+            rc, out, _ = stop(proc)
+            assert rc == 0, out
+
+
+def live(session, values: np.ndarray, ids=EXPR, index=0):
+    session.put(K.motors, MotorFrame("live", index, ids, values.astype(np.float32),
+                                     live=True).encode())
+
+
+def expected_raw(norm: np.ndarray, ids=EXPR) -> np.ndarray:
+    return SPEC.to_raw(tuple(int(i) for i in ids), norm)
+
+
+def head_raw(head, ids=EXPR) -> np.ndarray:
+    pos = head.motor_positions_raw()
+    return pos[[IDX[int(i)] for i in ids]]
+
+
+def wait_settled_at(head, target, ids=EXPR, tol=2.0, timeout=3.0, feed=None) -> np.ndarray:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if feed:
+            feed()
+        got = head_raw(head, ids)
+        if np.all(np.abs(got - target) <= tol):
+            return got
+        time.sleep(0.03)
+    return head_raw(head, ids)
+
+
+def test_an_utterance_at_30fps_moves_the_virtual_servos_on_its_timeline(rig):
+    session, head, states, _ = rig
+    rng = np.random.default_rng(0)
+    keys = rng.uniform(0.2, 0.8, (4, EXPR.size))
+    t0 = now_ns() + 300_000_000
+    n = 45  # 1.5 s at 30 fps: a slow blend through four poses
+    for k in range(n):
+        x = k / (n - 1) * 3
+        i = min(int(x), 2)
+        pose = keys[i] + (x - i) * (keys[i + 1] - keys[i])
+        session.put(K.motors, MotorFrame("utt", k, EXPR, pose.astype(np.float32), t0_ns=t0,
+                                         final=k == n - 1).encode())
+    end = t0 + int((n - 1) / 30 * 1e9)
+    while now_ns() < end + 150_000_000:
+        time.sleep(0.02)
+    got = head_raw(head)
+    assert np.all(np.abs(got - expected_raw(keys[3])) <= 2.0), np.abs(got - expected_raw(keys[3]))
+    played = [s for s in states.since(t0 - 100_000_000) if s.utterance_id == "utt"]
+    assert len(played) >= 40  # ~50 Hz over 1.5 s
+    assert all(s.mode == "running" for s in played)
+    times = np.array([s.frame_time_s for s in played])
+    assert np.all(np.diff(times) > 0.015) and np.all(np.diff(times) < 0.025)  # 50 Hz ticks
+
+
+def test_live_frames_are_followed_and_the_watchdog_returns_to_the_start_pose(rig):
+    session, head, states, _ = rig
+    target = np.full(EXPR.size, 0.7)
+    got = wait_settled_at(head, expected_raw(target), feed=lambda: live(session, target))
+    assert np.all(np.abs(got - expected_raw(target)) <= 2.0)
+    states.wait_mode("watchdog", timeout=2.0)
+    got = wait_settled_at(head, START[[IDX[int(i)] for i in EXPR]], timeout=4.0)
+    assert np.all(np.abs(got - START[[IDX[int(i)] for i in EXPR]]) <= 2.0)
+
+
+def test_estop_holds_within_20_ms_until_released(rig):
+    session, head, states, _ = rig
+    lo, hi = np.full(EXPR.size, 0.0), np.full(EXPR.size, 1.0)
+    for k in range(10):  # keep the face moving, back and forth
+        live(session, hi if k % 2 else lo, index=k)
+        time.sleep(0.05)
+    live(session, hi, index=10)
+    time.sleep(0.01)
+    t_stop = now_ns()
+    session.put(K.estop, Estop(stop=True, source="test", reason="integration").encode())
+    for k in range(10):  # frames keep coming: they must change nothing
+        live(session, lo if k % 2 else hi, index=20 + k)
+        time.sleep(0.03)
+    after = states.since(t_stop + 20_000_000)
+    assert len(after) >= 10
+    assert all(s.mode == "estop" for s in after)
+    first = after[0].raw
+    assert all(np.array_equal(s.raw, first) for s in after)
+    board_targets = head.motor_targets_raw()
+    time.sleep(0.1)
+    assert np.array_equal(head.motor_targets_raw(), board_targets, equal_nan=True)
+    session.put(K.estop, Estop(stop=False, source="test").encode())
+    target = np.full(EXPR.size, 0.5)
+    got = wait_settled_at(head, expected_raw(target), feed=lambda: live(session, target))
+    assert np.all(np.abs(got - expected_raw(target)) <= 2.0)
+
+
+def test_frames_with_nan_or_out_of_range_values_change_nothing(rig):
+    session, head, states, _ = rig
+    good = np.full(EXPR.size, 0.3)
+    wait_settled_at(head, expected_raw(good), feed=lambda: live(session, good))
+    before = head.motor_targets_raw()
+    bad_nan = good.copy()
+    bad_nan[3] = np.nan
+    bad_high = good.copy()
+    bad_high[0] = 1.5
+    for k in range(5):
+        live(session, bad_nan, index=100 + k)
+        live(session, bad_high, index=200 + k)
+        live(session, np.array([0.5]), ids=np.array([99], np.uint16), index=300 + k)
+        time.sleep(0.04)
+    assert np.allclose(head.motor_targets_raw(), before, equal_nan=True, atol=1e-6)
+    status = query_status(session, K, "actuation")
+    assert status["counters"]["rejected"][K.motors] == 15
+    reasons = status["actuation"]["rejected_by_reason"]
+    assert reasons == {"out_of_range": 5, "unknown_motor": 5}  # NaN: refused by the schema
+
+
+def test_pulling_a_board_mid_run_and_restoring_it_resumes_from_the_start_pose(rig):
+    session, head, states, _ = rig
+    ids12 = np.array([m.id for m in SPEC.motors if m.board == "maestro12"
+                      and m.id in set(EXPR.tolist())], np.uint16)
+    target = np.full(EXPR.size, 0.8)
+    feed = lambda: live(session, target)  # noqa: E731
+    wait_settled_at(head, expected_raw(target), feed=feed)
+    board = head.boards["maestro12"]
+    t_pull = now_ns()
+    board.unplug()
+    deadline = time.monotonic() + 2.0
+    while states.last().mode != "disconnected" and time.monotonic() < deadline:
+        feed()
+        time.sleep(0.02)
+    assert states.last().mode == "disconnected"
+    m24 = [int(i) for i in EXPR if SPEC.motor(int(i)).board == "maestro24"]
+    assert set(m24) <= set(states.last().motor_ids.tolist())  # the other board keeps going
+    assert not set(ids12.tolist()) & set(states.last().motor_ids.tolist())
+    time.sleep(0.3)
+    board.replug()
+    startup = states.wait_mode("startup", timeout=3.0)
+    raw = dict(zip(startup.motor_ids.tolist(), startup.raw.tolist()))
+    for mid in ids12.tolist():  # resumes from the start pose, never from where it was
+        assert raw[mid] == pytest.approx(SPEC.motor(mid).start, abs=1.0)
+    got = wait_settled_at(head, expected_raw(target), feed=feed, timeout=4.0)
+    assert np.all(np.abs(got - expected_raw(target)) <= 2.0)
+    status = query_status(session, K, "actuation")["actuation"]["boards"]["maestro12"]
+    assert status["losses"] == 1 and status["connects"] == 2
+    assert t_pull > 0
+
+
+def test_the_bandwidth_check_refuses_an_impossible_board(tmp_path):
+    motors = "\n".join(
+        f'  {{ id = {i + 1}, name = "m{i}", module = "mouth", drive = "rigid", role = '
+        f'"expression", lower = 0, start = 1000, upper = 2000, board = "ssc", channel = {i} }},'
+        for i in range(32))
+    spec = tmp_path / "ssc.toml"
+    spec.write_text(f'motors = [\n{motors}\n]\n[robot]\nid = "sscbot"\n[[boards]]\n'
+                    f'name = "ssc"\nprotocol = "ssc32u"\nport = "/dev/null"\nbaud = 115200\n'
+                    f'channels = 32\n')
+    out = subprocess.run([sys.executable, "-m", "services.actuation", "--robot", str(spec)],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert "board 'ssc'" in out.stdout and "115200 baud" in out.stdout
+    assert "32 channels" in out.stdout and "ms" in out.stdout
