@@ -1,0 +1,96 @@
+"""Settings of the inverse service and of its two training commands (self-model, inverse network)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+MODELS_DIR = REPO / "models" / "inverse"
+SOLVERS = ("amortized", "refined", "optimize")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Per-frame gradient descent through the frozen self-model (the paper's method)."""
+    steps: int = 40  # Adam steps per frame from a warm start; 40 converge on held-out targets
+    lr: float = 0.05  # step size in normalized command units; commands live in [0, 1]
+    smooth: float = 0.05  # weight of ||u - u_prev||^2 (mm-scale loss): damps frame-to-frame jitter
+    refine_steps: int = 5  # steps of the same descent after the amortized guess (solver "refined")
+
+    def __post_init__(self):
+        if self.steps < 1 or self.refine_steps < 0:
+            raise ValueError("solver steps must be >= 1 and refine_steps >= 0; set e.g. "
+                             "--set steps=40 --set refine_steps=5")
+        if not (0 < self.lr <= 1.0) or self.smooth < 0:
+            raise ValueError(f"solver lr must be in (0, 1] and smooth >= 0 (got lr={self.lr}, "
+                             f"smooth={self.smooth})")
+
+
+@dataclass(frozen=True)
+class InverseConfig:
+    """The inverse service: blendshape frames in, motor frames out, on the same timeline."""
+    selfmodel: Path = MODELS_DIR / "selfmodel.pt"  # frozen self-model (morpheus train selfmodel)
+    inverse: Path = MODELS_DIR / "inverse.pt"  # amortized network (morpheus train inverse)
+    solver: str = "amortized"  # amortized (fast, live), refined (+ a few descent steps), optimize
+    steps: int = 40  # descent steps per frame for solver=optimize
+    lr: float = 0.05  # descent step size
+    smooth: float = 0.05  # temporal smoothness weight for the descent
+    refine_steps: int = 5  # descent steps after the amortized guess for solver=refined
+    gain: float = 1.0  # scales the retargeted displacement (a head with little travel: < 1)
+    threads: int = 1  # torch threads: one frame is small, more threads only add overhead
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver {self.solver!r} is not one of {SOLVERS}; set "
+                             f"--set solver=amortized")
+        if not 0 < self.gain <= 3:
+            raise ValueError(f"gain {self.gain} is outside (0, 3]; 1 keeps the virtual amplitude")
+        if self.threads < 1:
+            raise ValueError("threads must be >= 1")
+        self.solver_config()  # validates steps/lr/smooth with its own messages
+
+    def solver_config(self) -> SolverConfig:
+        return SolverConfig(self.steps, self.lr, self.smooth, self.refine_steps)
+
+
+@dataclass(frozen=True)
+class SelfModelTrainConfig:
+    """`morpheus train selfmodel`: an L1-trained MLP per face group from a babbling dataset."""
+    hidden: int = 256  # MLP width; 256 x 3 layers fits 5,000 samples without underfitting
+    layers: int = 3  # hidden layers per group network
+    epochs: int = 400  # full passes; the held-out error flattens by ~300 on 5,000 samples
+    batch: int = 256  # mini-batch size
+    lr: float = 2e-3  # Adam; the paper's 1e-5 needs far more epochs for the same error
+    weight_decay: float = 1e-5  # a little, against fitting detector noise
+    holdout: float = 0.1  # fraction of samples held out for the reported error
+    seed: int = 0  # split and initialisation
+    threads: int = 1  # torch threads; measured here: 10 ms/step on 1, 275 ms on 2 (shared cores)
+
+    def __post_init__(self):
+        if self.hidden < 8 or self.layers < 1 or self.epochs < 1 or self.batch < 1:
+            raise ValueError("hidden >= 8, layers >= 1, epochs >= 1 and batch >= 1 are needed")
+        if not 0 < self.holdout < 0.5:
+            raise ValueError(f"holdout {self.holdout} must be in (0, 0.5), e.g. 0.1")
+        if not self.lr > 0:
+            raise ValueError("lr must be positive")
+
+
+@dataclass(frozen=True)
+class InverseTrainConfig:
+    """`morpheus train inverse`: blendshapes -> commands, trained through the frozen self-model."""
+    hidden: int = 256  # width of the amortized network
+    layers: int = 2  # hidden layers; a shallow net keeps one frame well under 1 ms
+    steps: int = 4000  # optimisation steps on freshly sampled coefficient vectors
+    batch: int = 256  # sampled coefficient vectors per step
+    lr: float = 2e-3  # Adam
+    active: float = 0.25  # probability that a blendshape is active in a sampled vector
+    smooth_prior: float = 0.0  # L2 pull towards the neutral pose (0: off)
+    gain: float = 1.0  # retargeting gain used while training (keep equal to the service's)
+    seed: int = 0
+    threads: int = 1  # see SelfModelTrainConfig.threads
+
+    def __post_init__(self):
+        if self.hidden < 8 or self.layers < 1 or self.steps < 1 or self.batch < 1:
+            raise ValueError("hidden >= 8, layers >= 1, steps >= 1 and batch >= 1 are needed")
+        if not 0 < self.active <= 1:
+            raise ValueError(f"active {self.active} must be in (0, 1]")

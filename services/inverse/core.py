@@ -1,0 +1,73 @@
+"""The inverse core, pure and testable without Zenoh: blendshape frames -> motor commands.
+
+Models are passed in (`InverseCore(spec, selfmodel, net, cfg)`) or loaded from the checkpoints the
+config names (`InverseCore.from_config`). The solver state is the previous frame's commands: the warm
+start and the smoothness anchor of the descent (the face is where the last frame left it).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from shared.blendshapes import NUM_BLENDSHAPES
+from shared.robot_spec import RobotSpec
+from shared.virtual_face import VirtualFace, default_rig
+from services.inverse.config import InverseConfig
+from services.inverse.retarget import Retargeter
+from services.inverse.selfmodel import SelfModel
+from services.inverse.solvers import DescentSolver, InverseNet, freeze
+
+
+class InverseCore:
+    def __init__(self, spec: RobotSpec, selfmodel: SelfModel, net: InverseNet | None,
+                 cfg: InverseConfig, rig: VirtualFace | None = None):
+        if net is None and cfg.solver != "optimize":
+            raise ValueError(f"solver {cfg.solver!r} needs an inverse network; train one with "
+                             f"`morpheus train inverse` or --set solver=optimize")
+        if tuple(selfmodel.motor_ids) != tuple(spec.expression_ids) or (
+                net is not None and tuple(net.motor_ids) != tuple(spec.expression_ids)):
+            raise ValueError(f"the models drive motors {list(selfmodel.motor_ids)}, robot "
+                             f"{spec.robot_id!r} has {list(spec.expression_ids)}: train for it")
+        torch.set_num_threads(cfg.threads)
+        self.spec, self.cfg = spec, cfg
+        self.motor_ids = np.array(spec.expression_ids, dtype=np.uint16)
+        self.selfmodel = freeze(selfmodel)
+        self.net = freeze(net) if net is not None else None
+        self.retarget = Retargeter(rig or default_rig(), selfmodel.neutral_mm.numpy(), cfg.gain)
+        self.descent = DescentSolver(self.selfmodel, cfg.solver_config())
+        self.u_neutral = torch.as_tensor(spec.start_norm(spec.expression_ids),
+                                         dtype=torch.float32).view(1, -1)
+        self.prev = self.u_neutral.clone()
+
+    @classmethod
+    def from_config(cls, spec: RobotSpec, cfg: InverseConfig) -> "InverseCore":
+        selfmodel, _ = SelfModel.load(cfg.selfmodel, spec)
+        net = None
+        if cfg.solver != "optimize":
+            net, _ = InverseNet.load(cfg.inverse, spec)
+        return cls(spec, selfmodel, net, cfg)
+
+    def reset(self) -> None:
+        self.prev = self.u_neutral.clone()
+
+    def solve(self, coeffs: np.ndarray, solver: str | None = None) -> np.ndarray:
+        """(33,) coefficients -> (M,) float32 commands in [0, 1]; advances the warm start."""
+        c = torch.as_tensor(np.asarray(coeffs, dtype=np.float32).reshape(1, NUM_BLENDSHAPES))
+        u = self._solve(c, solver or self.cfg.solver)
+        self.prev = u
+        return u[0].numpy().astype(np.float32)
+
+    def _solve(self, c: torch.Tensor, solver: str) -> torch.Tensor:
+        if solver == "amortized":
+            with torch.no_grad():
+                return self.net(c)
+        target = self.retarget.displacement_t(c)  # (1, 468, 2)
+        if solver == "refined":
+            with torch.no_grad():
+                guess = self.net(c)
+            return self.descent.solve(target, guess, self.prev, self.cfg.refine_steps)
+        return self.descent.solve(target, self.prev, self.prev, self.cfg.steps)
+
+    def solve_sequence(self, coeffs: np.ndarray, solver: str | None = None) -> np.ndarray:
+        """(T, 33) frames in order -> (T, M), as the service would emit them."""
+        return np.stack([self.solve(c, solver) for c in np.asarray(coeffs)])

@@ -1,0 +1,258 @@
+"""The self-model: normalized expression-motor commands -> the head's landmarks, in millimetres.
+
+One MLP per face group of the robot spec (`[groups]`: upper = brows and eyelids, lower = mouth, jaw,
+nose and cheeks), each seeing only its own motors and predicting only its own landmarks, as in the
+paper. The landmark partition follows shared.face_regions (upper = eyes, brows, forehead; lower =
+mouth, jaw, nose, cheeks); the leftover "other" landmarks go to the group whose motors explain more
+of their movement in the babbling data (a linear fit per group). A spec without groups gets one MLP.
+
+Outputs are 2-D displacements from the head's own neutral (the mean of the dataset's neutral
+repeats), image axes (x right, y down), millimetres via the dataset's calibration.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from shared.babble_dataset import BabbleDataset
+from shared.face_regions import LOWER_FACE, UPPER_FACE, region_errors_mm
+from shared.messages import NUM_LANDMARKS
+from shared.robot_spec import RobotSpec
+from services.inverse.config import SelfModelTrainConfig
+
+CHECKPOINT_KIND = "morpheus-selfmodel"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = n_in
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.SiLU()]
+        d = hidden
+    mods.append(nn.Linear(d, n_out))
+    return nn.Sequential(*mods)
+
+
+class SelfModel(nn.Module):
+    """`forward(u)`: (B, M) commands in [0, 1] -> (B, 468, 2) mm displacement from the neutral."""
+
+    def __init__(self, motor_ids: tuple[int, ...], groups: dict[str, dict], hidden: int,
+                 layers: int, neutral_mm: np.ndarray, mm_per_px: float):
+        super().__init__()
+        self.motor_ids = tuple(int(i) for i in motor_ids)
+        self.groups = {g: {"cols": tuple(int(c) for c in v["cols"]),
+                           "landmarks": tuple(int(i) for i in v["landmarks"])}
+                       for g, v in groups.items()}
+        self.hidden, self.layers, self.mm_per_px = hidden, layers, float(mm_per_px)
+        self.nets = nn.ModuleDict({
+            g: mlp(len(v["cols"]), 2 * len(v["landmarks"]), hidden, layers)
+            for g, v in self.groups.items()})
+        for g, v in self.groups.items():
+            self.register_buffer(f"cols_{g}", torch.tensor(v["cols"], dtype=torch.long))
+            self.register_buffer(f"lm_{g}", torch.tensor(v["landmarks"], dtype=torch.long))
+        self.register_buffer("neutral_mm", torch.as_tensor(np.asarray(neutral_mm),
+                                                           dtype=torch.float32))  # (468, 2)
+
+    @property
+    def num_motors(self) -> int:
+        return len(self.motor_ids)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        out = u.new_zeros(u.shape[0], NUM_LANDMARKS, 2)  # (B, 468, 2)
+        x = (u - 0.5) * 2.0  # commands centred on the middle of their travel
+        for g, net in self.nets.items():
+            cols, lm = getattr(self, f"cols_{g}"), getattr(self, f"lm_{g}")
+            out[:, lm] = net(x[:, cols]).view(u.shape[0], -1, 2)  # (B, L_g, 2)
+        return out
+
+    def landmarks_mm(self, u: torch.Tensor) -> torch.Tensor:
+        return self.neutral_mm + self(u)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def save(self, path: str | Path, meta: dict) -> Path:
+        return save_checkpoint(path, CHECKPOINT_KIND, {
+            "motor_ids": list(self.motor_ids), "groups": self.groups, "hidden": self.hidden,
+            "layers": self.layers, "mm_per_px": self.mm_per_px}, self.state_dict(), meta)
+
+    @classmethod
+    def load(cls, path: str | Path, spec: RobotSpec | None = None) -> tuple["SelfModel", dict]:
+        ck = load_checkpoint(path, CHECKPOINT_KIND, "morpheus train selfmodel")
+        a = ck["args"]
+        model = cls(tuple(a["motor_ids"]), a["groups"], a["hidden"], a["layers"],
+                    np.zeros((NUM_LANDMARKS, 2)), a["mm_per_px"])
+        model.load_state_dict(ck["state"])
+        model.eval()
+        check_spec(ck["meta"], spec, path, model.motor_ids)
+        return model, ck["meta"]
+
+
+def save_checkpoint(path: str | Path, kind: str, args: dict, state: dict, meta: dict) -> Path:
+    """A checkpoint that describes itself: kind, version, constructor args, weights, meta."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"kind": kind, "version": CHECKPOINT_VERSION, "args": args, "state": state,
+                "meta": meta}, tmp)
+    tmp.replace(path)  # never a half-written checkpoint under the real name
+    return path
+
+
+def load_checkpoint(path: str | Path, kind: str, remedy: str) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}; make one with `{remedy}`")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, OSError) as e:
+        raise CheckpointError(f"{path} is not a readable torch checkpoint ({e}); remake it with "
+                              f"`{remedy}`") from e
+    if not isinstance(ck, dict) or ck.get("kind") != kind:
+        raise CheckpointError(f"{path} is not a {kind} checkpoint; remake it with `{remedy}`")
+    if ck.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path} has checkpoint version {ck.get('version')}, this build "
+                              f"reads {CHECKPOINT_VERSION}; remake it with `{remedy}`")
+    return ck
+
+
+def check_spec(meta: dict, spec: RobotSpec | None, path, motor_ids: tuple[int, ...]) -> None:
+    if spec is None:
+        return
+    if tuple(spec.expression_ids) != tuple(motor_ids):
+        raise CheckpointError(f"{path} drives motors {list(motor_ids)} but robot "
+                              f"{spec.robot_id!r} ({spec.source}) has expression motors "
+                              f"{list(spec.expression_ids)}: train for this head")
+    if meta.get("spec_hash") and meta["spec_hash"] != spec.spec_hash:
+        raise CheckpointError(f"{path} was trained for spec hash {meta['spec_hash']}, the head "
+                              f"{spec.source} has {spec.spec_hash}: retrain for this head")
+
+
+# -- groups ---------------------------------------------------------------------------------
+
+def plan_groups(spec: RobotSpec, ds: BabbleDataset, disp_mm: np.ndarray) -> dict[str, dict]:
+    """Motor columns and landmarks of each face group (see the module docstring)."""
+    ids = [int(i) for i in ds.motor_ids]
+    gnames = [g for g in ("upper", "lower") if g in spec.groups and spec.group_ids(g)]
+    if len(gnames) < 2:
+        return {"all": {"cols": tuple(range(len(ids))), "landmarks": tuple(range(NUM_LANDMARKS))}}
+    cols = {g: tuple(ids.index(i) for i in spec.group_ids(g) if i in ids) for g in gnames}
+    ungrouped = [k for k, i in enumerate(ids) if not any(k in c for c in cols.values())]
+    if ungrouped:  # expression motors in no group: give them to the lower face, say so in meta
+        cols["lower"] = tuple(sorted(cols["lower"] + tuple(ungrouped)))
+    fixed = {"upper": set(UPPER_FACE), "lower": set(LOWER_FACE)}
+    other = [i for i in range(NUM_LANDMARKS) if not any(i in s for s in fixed.values())]
+    # Residual of a linear fit of each "other" landmark's motion on each group's commands.
+    resid = {}
+    y = disp_mm[:, other].reshape(len(disp_mm), -1)  # (N, 2 * L_other)
+    for g in gnames:
+        x = np.c_[ds.commands[:, list(cols[g])], np.ones(len(ds))]
+        coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+        r = ((y - x @ coef) ** 2).reshape(len(ds), len(other), 2).sum(axis=(0, 2))
+        resid[g] = r
+    for j, i in enumerate(other):
+        fixed[min(gnames, key=lambda g: resid[g][j])].add(i)
+    return {g: {"cols": cols[g], "landmarks": tuple(sorted(fixed[g]))} for g in gnames}
+
+
+# -- training -------------------------------------------------------------------------------
+
+def _tensors(ds: BabbleDataset, neutral_mm: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    u = torch.as_tensor(ds.commands, dtype=torch.float32)
+    y = torch.as_tensor(ds.landmarks_mm - neutral_mm, dtype=torch.float32)  # (N, 468, 2)
+    return u, y
+
+
+@torch.no_grad()
+def evaluate(model: SelfModel, ds: BabbleDataset) -> dict:
+    """Mean L2 landmark error in mm (overall and per report region) on a dataset."""
+    model.eval()
+    pred = model.landmarks_mm(torch.as_tensor(ds.commands, dtype=torch.float32)).numpy()
+    return region_errors_mm(pred, ds.landmarks_mm)
+
+
+def lr_at(step: int, total: int, base: float, warmup: int = 100) -> float:
+    """Linear warm-up, then cosine decay to 5 % of `base`."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    t = (step - warmup) / max(1, total - warmup)
+    return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfig,
+                    progress: bool = True) -> tuple[SelfModel, dict]:
+    """Train on `ds` (validated against `spec`); returns the model and a report dict."""
+    from tqdm import tqdm
+
+    if tuple(int(i) for i in ds.motor_ids) != tuple(spec.expression_ids):
+        raise ValueError(f"dataset commands motors {ds.motor_ids.tolist()}, the spec "
+                         f"{spec.source} has expression motors {list(spec.expression_ids)}: "
+                         f"babble with this spec")
+    if ds.spec_hash != spec.spec_hash:
+        raise ValueError(f"dataset spec hash {ds.spec_hash} != {spec.spec_hash} of {spec.source}:"
+                         f" babble on this head")
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    neutral_mm = ds.neutral_px() * ds.mm_per_px  # (468, 2)
+    valid = ds.valid()
+    train, held = valid.split(cfg.holdout, cfg.seed)
+    u_tr, y_tr = _tensors(train, neutral_mm)
+    groups = plan_groups(spec, train, y_tr.numpy())
+    model = SelfModel(spec.expression_ids, groups, cfg.hidden, cfg.layers, neutral_mm,
+                      ds.mm_per_px)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    n = len(u_tr)
+    steps_per_epoch = max(1, math.ceil(n / cfg.batch))
+    total = cfg.epochs * steps_per_epoch
+    curve = {"epoch": [], "train_l1": [], "heldout_mm": []}
+    gen = torch.Generator().manual_seed(cfg.seed)
+    step, t0 = 0, time.perf_counter()
+    bar = tqdm(range(cfg.epochs), desc="selfmodel", disable=not progress, unit="epoch")
+    for epoch in bar:
+        model.train()
+        perm = torch.randperm(n, generator=gen)
+        total_l1 = 0.0
+        for b in range(steps_per_epoch):
+            idx = perm[b * cfg.batch:(b + 1) * cfg.batch]
+            for gparam in opt.param_groups:
+                gparam["lr"] = lr_at(step, total, cfg.lr)
+            loss = (model(u_tr[idx]) - y_tr[idx]).abs().mean()  # L1, mm
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total_l1 += float(loss.detach()) * len(idx)
+            step += 1
+        if epoch % max(1, cfg.epochs // 50) == 0 or epoch == cfg.epochs - 1:
+            err = evaluate(model, held)["all"]
+            curve["epoch"].append(epoch)
+            curve["train_l1"].append(total_l1 / n)
+            curve["heldout_mm"].append(err)
+            bar.set_postfix(l1=f"{total_l1 / n:.3f}", heldout_mm=f"{err:.3f}")
+    model.eval()
+    report = {"heldout_mm": evaluate(model, held), "train_mm": evaluate(model, train),
+              "n_train": len(train), "n_heldout": len(held),
+              "n_dropped_no_face": int(len(ds) - len(valid)),
+              "groups": {g: {"motors": [spec.expression_ids[c] for c in v["cols"]],
+                             "n_landmarks": len(v["landmarks"])} for g, v in groups.items()},
+              "parameters": sum(p.numel() for p in model.parameters()),
+              "train_seconds": time.perf_counter() - t0, "curve": curve,
+              "config": asdict(cfg), "metric": "mean L2 over landmarks, mm (dataset calibration)"}
+    return model, report
+
+
+def checkpoint_meta(spec: RobotSpec, ds: BabbleDataset, report: dict, source: str) -> dict:
+    return {"spec_hash": spec.spec_hash, "robot_id": spec.robot_id, "dataset": source,
+            "dataset_seed": ds.seed, "mm_per_px": ds.mm_per_px,
+            "heldout_mm": report["heldout_mm"]["all"],
+            "report": json.loads(json.dumps(report, default=str))}
+

@@ -1,0 +1,52 @@
+"""The inverse service: `face/blendshapes` in, `face/motors` out, frame for frame on the same
+utterance timeline (utterance id, frame index, t0, fps, live and final flags are carried over)."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from shared.messages import BlendshapeFrame, MotorFrame
+from shared.robot_spec import RobotSpec
+from shared.service import SampleMeta, Service
+from shared.zenoh_config import ZenohConfig
+from services.inverse.config import InverseConfig
+from services.inverse.core import InverseCore
+
+
+class InverseService(Service):
+    name = "inverse"
+
+    def __init__(self, spec: RobotSpec, zenoh: ZenohConfig, config: InverseConfig,
+                 core: InverseCore | None = None):
+        super().__init__(robot_id=spec.robot_id, zenoh=zenoh, config=config)
+        self.spec = spec
+        # Models load before the session opens: alive means ready to solve.
+        self.core = core or InverseCore.from_config(spec, config)
+        self._lock = threading.Lock()
+        self._solve_ms: list[float] = []
+
+    def setup(self) -> None:
+        self.out = self.publisher(self.keys.motors, MotorFrame)
+        # Latest-wins for a backlog: a queue of 8 frames (~0.27 s at 30 fps) drops the oldest.
+        self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=8)
+
+    def on_frame(self, msg: BlendshapeFrame, meta: SampleMeta) -> None:
+        t = time.perf_counter()
+        u = self.core.solve(msg.coeffs)
+        ms = (time.perf_counter() - t) * 1e3
+        with self._lock:
+            self._solve_ms = (self._solve_ms + [ms])[-1000:]
+        self.out.put(MotorFrame(utterance_id=msg.utterance_id, frame_index=msg.frame_index,
+                                motor_ids=self.core.motor_ids, targets=u, t0_ns=msg.t0_ns,
+                                fps=msg.fps, live=msg.live, final=msg.final))
+
+    def extra_status(self) -> dict:
+        with self._lock:
+            ms = np.array(self._solve_ms)
+        out = {"solver": self.core.cfg.solver, "motors": self.core.motor_ids.tolist()}
+        if ms.size:
+            out["solve_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
+                               "n": int(ms.size)}
+        return out

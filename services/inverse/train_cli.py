@@ -1,0 +1,147 @@
+"""`morpheus train selfmodel | inverse` and `morpheus eval selfmodel`.
+
+    morpheus train selfmodel --data data/babble/morpheus-33-5000.npz      # -> models/inverse/selfmodel.pt
+    morpheus train inverse                                               # -> models/inverse/inverse.pt
+
+Each run writes its checkpoint, and a report (JSON and plots) into runs/<what>/<UTC time>/;
+earlier runs are never touched. The last line printed is one JSON object of the headline figures.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from services.inverse.config import MODELS_DIR, REPO
+
+DEFAULT_DATA = REPO / "data" / "babble" / "morpheus-33-5000.npz"
+
+
+def _common(p, out_default: Path) -> None:
+    p.add_argument("--robot", default=None, help="robot spec TOML (default: the 33-motor head)")
+    p.add_argument("--out", type=Path, default=out_default, help=f"checkpoint path (default "
+                                                                  f"{out_default})")
+    p.add_argument("--runs", type=Path, default=REPO / "runs", help="where reports go")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a training setting (repeatable); see services/inverse/config.py")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_dir(runs: Path, what: str) -> Path:
+    d = runs / what / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    k = 1
+    while d.exists():  # never overwrite an earlier run
+        d = d.with_name(f"{d.name.split('.')[0]}.{k}")
+        k += 1
+    d.mkdir(parents=True)
+    return d
+
+
+# -- selfmodel --------------------------------------------------------------------------------
+
+def add_selfmodel_args(p) -> None:
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="babbling dataset (.npz)")
+    _common(p, MODELS_DIR / "selfmodel.pt")
+
+
+def run_selfmodel(args) -> int:
+    from shared.babble_dataset import BabbleDataset
+    from shared.config import load_config, parse_sets
+    from shared.robot_spec import load_spec
+    from services.inverse.config import SelfModelTrainConfig
+    from services.inverse.plots import plot_selfmodel_report
+    from services.inverse.selfmodel import checkpoint_meta, train_selfmodel
+
+    spec = load_spec(args.robot)
+    cfg = load_config(SelfModelTrainConfig, overrides=parse_sets(args.set))
+    ds = BabbleDataset.load(args.data, expect_spec_hash=spec.spec_hash)
+    model, report = train_selfmodel(ds, spec, cfg, progress=not args.no_progress)
+    run_dir = _run_dir(args.runs, "selfmodel")
+    meta = checkpoint_meta(spec, ds, report, str(args.data))
+    model.save(args.out, meta)
+    model.save(run_dir / "selfmodel.pt", meta)
+    (run_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    plot_selfmodel_report(report, run_dir)
+    print(f"checkpoint {args.out}; report and plots in {run_dir}")
+    print(json.dumps({"heldout_mm": report["heldout_mm"]["all"],
+                      "heldout_mm_regions": report["heldout_mm"], "n_train": report["n_train"],
+                      "n_heldout": report["n_heldout"], "train_seconds": report["train_seconds"]}))
+    return 0
+
+
+# -- inverse ----------------------------------------------------------------------------------
+
+def add_inverse_args(p) -> None:
+    p.add_argument("--selfmodel", type=Path, default=MODELS_DIR / "selfmodel.pt",
+                   help="frozen self-model checkpoint")
+    _common(p, MODELS_DIR / "inverse.pt")
+
+
+def run_inverse(args) -> int:
+    from shared.config import load_config, parse_sets
+    from shared.robot_spec import load_spec
+    from shared.virtual_face import default_rig
+    from services.inverse.config import InverseTrainConfig
+    from services.inverse.plots import plot_curve
+    from services.inverse.retarget import Retargeter
+    from services.inverse.selfmodel import SelfModel
+    from services.inverse.solvers import train_inverse
+
+    spec = load_spec(args.robot)
+    cfg = load_config(InverseTrainConfig, overrides=parse_sets(args.set))
+    selfmodel, sm_meta = SelfModel.load(args.selfmodel, spec)
+    retarget = Retargeter(default_rig(), selfmodel.neutral_mm.numpy(), cfg.gain)
+    net, report = train_inverse(selfmodel, retarget, spec, spec.start_norm(spec.expression_ids),
+                                cfg, progress=not args.no_progress)
+    meta = {"spec_hash": spec.spec_hash, "robot_id": spec.robot_id,
+            "selfmodel": str(args.selfmodel), "selfmodel_heldout_mm": sm_meta.get("heldout_mm"),
+            "gain": cfg.gain, "report": report}
+    run_dir = _run_dir(args.runs, "inverse")
+    net.save(args.out, meta)
+    net.save(run_dir / "inverse.pt", meta)
+    (run_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    plot_curve(report["curve"]["step"], {"training L1 (mm)": report["curve"]["l1_mm"]},
+               "step", run_dir / "loss.png", "inverse network through the frozen self-model")
+    print(f"checkpoint {args.out}; report and plots in {run_dir}")
+    print(json.dumps({"final_l1_mm": report["final_l1_mm"],
+                      "train_seconds": report["train_seconds"]}))
+    return 0
+
+
+# -- eval -------------------------------------------------------------------------------------
+
+def add_eval_selfmodel_args(p) -> None:
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="babbling dataset (.npz)")
+    p.add_argument("--selfmodel", type=Path, default=MODELS_DIR / "selfmodel.pt")
+    p.add_argument("--robot", default=None)
+    p.add_argument("--holdout", type=float, default=None,
+                   help="evaluate on the held-out split the model was trained with (default: the "
+                        "checkpoint's own holdout and seed); 0 = the whole dataset")
+
+
+def run_eval_selfmodel(args) -> int:
+    from shared.babble_dataset import BabbleDataset
+    from shared.robot_spec import load_spec
+    from services.inverse.selfmodel import SelfModel, evaluate
+
+    spec = load_spec(args.robot)
+    model, meta = SelfModel.load(args.selfmodel, spec)
+    ds = BabbleDataset.load(args.data, expect_spec_hash=spec.spec_hash).valid()
+    cfg = meta.get("report", {}).get("config", {})
+    holdout = cfg.get("holdout", 0.1) if args.holdout is None else args.holdout
+    held = ds if holdout == 0 else ds.split(holdout, cfg.get("seed", 0))[1]
+    err = evaluate(model, held)
+    print(json.dumps({"selfmodel_mm": err["all"], "regions_mm": err, "n": len(held)}))
+    return 0
+
+
+TRAIN = {
+    "selfmodel": ("train the self-model (commands -> landmarks) on a babbling dataset",
+                  add_selfmodel_args, run_selfmodel),
+    "inverse": ("train the amortized inverse network through the frozen self-model",
+                add_inverse_args, run_inverse),
+}
+EVAL = {
+    "selfmodel": ("held-out landmark error (mm) of a self-model on a babbling dataset",
+                  add_eval_selfmodel_args, run_eval_selfmodel),
+}
