@@ -1,0 +1,52 @@
+"""Benchmarks: `morpheus bench <name>`. Each prints its figures as one JSON object on its last line.
+
+    morpheus bench transport     pub->sub latency and throughput through a router
+    morpheus bench actuation     50 Hz loop jitter and serial bytes per frame
+    morpheus bench vision | inverse | audio2bs | e2e
+"""
+from __future__ import annotations
+
+import argparse
+
+import importlib
+import importlib.util
+
+# name -> (module with add_arguments(p) and run(args), one-line help). Imported lazily: each
+# benchmark's module pulls in its service's heavy dependencies only when it runs.
+BENCHES: dict[str, tuple[str, str]] = {
+    "transport": ("shared.bench.transport", "Zenoh pub->sub latency p50/p99 and msg/s"),
+    "actuation": ("services.actuation.bench", "50 Hz loop jitter, missed ticks, bytes per frame"),
+    "vision": ("services.vision.bench", "camera -> landmarks throughput and latency"),
+    "inverse": ("services.inverse.bench", "blendshapes -> motors latency"),
+    "audio2bs": ("services.audio2bs.bench", "speech -> blendshapes speed"),
+    "e2e": ("shared.bench.e2e", "utterance to servo command, end to end"),
+}
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # the parent package is not installed (a Jetson has no audio2bs)
+        return False
+
+
+def add_arguments(p) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter  # keep the examples' lines
+    sub = p.add_subparsers(dest="bench", metavar="<name>", required=True)
+    for name, (module, help_) in BENCHES.items():
+        if not _installed(module):
+            continue
+        bp = sub.add_parser(name, help=help_)
+        bp.set_defaults(_bench_module=module, _bench_error=None)
+        try:
+            # Bench modules keep heavy imports inside run(), so this stays cheap.
+            importlib.import_module(module).add_arguments(bp)
+        except ImportError as e:  # one broken benchmark must not take the others down
+            bp.set_defaults(_bench_error=f"{module} does not import ({e}); install its extra "
+                                         "(see pyproject.toml) or fix the module")
+
+
+def run(args) -> int:
+    if args._bench_error:
+        raise RuntimeError(args._bench_error)
+    return int(importlib.import_module(args._bench_module).run(args) or 0)
