@@ -33,6 +33,7 @@ services:
   vision:
     <<: *service
     command: ["vision", "--zenoh-config", "/secrets/vision.json5",
-              "--connect", "tcp/127.0.0.1:7447", "--set", "source=/dev/video0"]
+              "--connect", "tcp/127.0.0.1:7447", "--set", "source=device",
+              "--set", "device=/dev/video0"]
     devices:
       - /dev/video0:/dev/video0

@@ -29,7 +29,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "train": ("shared.commands.train", "train a model (selfmodel, inverse, audio2bs)"),
     "eval": ("shared.commands.eval", "evaluate a model; ends with one JSON line of figures"),
     "say": ("services.audio2bs.say_cli", "speak text with an emotion through audio2bs"),
-    "perform": ("shared.commands.perform", "a sentence spoken with emotion by the head"),
+    "perform": ("morpheus.perform.cli", "a sentence spoken with emotion by the head"),
     "plot": ("shared.commands.plot", "pictures for people: sweeps, blendshapes, poses"),
 }
 

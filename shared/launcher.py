@@ -36,6 +36,15 @@ class LaunchError(RuntimeError):
     pass
 
 
+def free_port() -> int:
+    """A TCP port free on loopback now (a local run gets its own router, beside any other)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @dataclass
 class ProcessSpec:
     name: str

@@ -1,0 +1,153 @@
+"""The files a performance leaves: performance.mp4, motors.csv, report.json, summary.txt."""
+from __future__ import annotations
+
+import json
+import wave
+from pathlib import Path
+
+import numpy as np
+
+from morpheus.perform.report import dropped_frames, stage_latencies, write_motors_csv
+from morpheus.perform.session import Session, blendshape_matrix
+from shared.face_regions import REPORT_REGIONS, region_errors_mm
+from shared.robot_spec import RobotSpec
+
+FPS = 30.0
+
+
+def write_wav(path: Path, pcm: np.ndarray, sample_rate: int) -> Path:
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(sample_rate)
+        w.writeframes(np.asarray(pcm, np.int16).tobytes())
+    return path
+
+
+def _nearest(stamps: np.ndarray, t: int) -> int:
+    i = int(np.searchsorted(stamps, t))
+    if i == 0:
+        return 0
+    if i >= len(stamps):
+        return len(stamps) - 1
+    return i if stamps[i] - t < t - stamps[i - 1] else i - 1
+
+
+def detected_track(s: Session, t0_ns: int, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 468, 2) detected landmarks (px, NaN without a face) nearest each frame's due time, and
+    the (468, 2) rest face: the mean over the second before the utterance started."""
+    lms = [x.msg for x in s.landmarks]
+    if not lms:
+        raise ValueError("no landmarks were recorded: vision did not run or saw nothing")
+    stamps = np.array([m.frame_stamp_ns or m.stamp_ns for m in lms])
+    track = np.full((n_frames, 468, 2), np.nan, np.float32)
+    for k in range(n_frames):
+        m = lms[_nearest(stamps, t0_ns + int(k / FPS * 1e9))]
+        if m.face_present:
+            track[k] = m.xy_px
+    rest = [m.xy_px for m, st in zip(lms, stamps) if m.face_present and t0_ns - 1e9 <= st < t0_ns]
+    if not rest:
+        rest = [m.xy_px for m in lms if m.face_present][:10]
+    return track, np.mean(rest, axis=0) if rest else np.full((468, 2), np.nan, np.float32)
+
+
+def achieved_errors(coeffs: np.ndarray, track_px: np.ndarray, rest_px: np.ndarray,
+                    mm_per_px: float) -> dict:
+    """Per region, mean L2 (mm) between what was asked (the virtual displacement retargeted onto
+    the head's own rest face) and what the camera saw, over frames with a detected face."""
+    from services.inverse.retarget import Retargeter
+    from shared.virtual_face import default_rig
+
+    target = Retargeter(default_rig(), rest_px * mm_per_px).targets_mm(coeffs)  # (T, 468, 2)
+    ok = ~np.isnan(track_px).any(axis=(1, 2))
+    if not ok.any():
+        return {"frames": 0}
+    achieved = track_px[ok] * mm_per_px
+    err = region_errors_mm(achieved, target[ok], REPORT_REGIONS)
+    # How far the asked motion itself went, so an error can be read against it.
+    asked = region_errors_mm(target[ok], np.broadcast_to(rest_px * mm_per_px, target[ok].shape))
+    return {"frames": int(ok.sum()), "error_mm": {k: round(v, 3) for k, v in err.items()},
+            "asked_motion_mm": {k: round(v, 3) for k, v in asked.items()}}
+
+
+def render_video(path: Path, s: Session, coeffs: np.ndarray, t0_ns: int, wav: Path,
+                 label: str) -> Path:
+    import cv2
+
+    from morpheus.perform.video import write_mp4
+    from shared.face_render import FaceRenderer, draw_landmarks
+    from shared.virtual_face import default_rig
+
+    rig = default_rig()
+    renderer = FaceRenderer(rig.landmarks(np.zeros(33)), size=480)
+    cams = [x.msg for x in s.camera]
+    if not cams:
+        raise ValueError("no camera frames were recorded: the twin camera (or camera) did not run")
+    cam_stamps = np.array([c.stamp_ns for c in cams])
+    lm_by_frame = s.landmarks_by_frame_stamp()
+    n_audio = wav_frames(wav)
+
+    def frames():
+        for k in range(max(len(coeffs), n_audio)):
+            c = coeffs[min(k, len(coeffs) - 1)] if len(coeffs) else np.zeros(33)
+            left = renderer.render(rig.landmarks(c), f"virtual  {label}  {k / FPS:5.2f}s")
+            cam = cams[_nearest(cam_stamps, t0_ns + int(k / FPS * 1e9))]
+            img = cv2.resize(cam.image(), (480, 480))
+            lm = lm_by_frame.get(cam.stamp_ns)
+            scale = 480.0 / cam.width
+            xy = lm.xy_px * scale if lm is not None and lm.face_present else None
+            right = draw_landmarks(img, xy, "robot (twin camera) + MediaPipe")
+            yield np.hstack([left, right])
+
+    return write_mp4(path, frames(), FPS, wav)
+
+
+def wav_frames(wav: Path) -> int:
+    with wave.open(str(wav), "rb") as w:
+        return int(np.ceil(w.getnframes() / w.getframerate() * FPS))
+
+
+def write_outputs(out: Path, s: Session, spec: RobotSpec, utterance_id: str, t0_ns: int,
+                  pcm: np.ndarray, sample_rate: int, emotion: str, mm_per_px: float | None,
+                  video: bool = True) -> dict:
+    s_utt = s.for_utterance(utterance_id)
+    coeffs = blendshape_matrix(s_utt)
+    duration = len(pcm) / sample_rate
+    wav = write_wav(out / "speech.wav", pcm, sample_rate)
+    write_motors_csv(s, spec, out / "motors.csv")
+    report = {"utterance_id": utterance_id, "emotion": emotion, "duration_s": round(duration, 3),
+              "latency": stage_latencies(s_utt, utterance_id),
+              "frames": dropped_frames(s_utt, utterance_id, duration),
+              "rejected_payloads": s.rejected}
+    track, rest = detected_track(s, t0_ns, len(coeffs))
+    if mm_per_px and len(coeffs):
+        report["achieved_vs_target"] = achieved_errors(coeffs, track, rest, mm_per_px)
+    mouth = list(REPORT_REGIONS["mouth"])
+    ok = ~np.isnan(track).any(axis=(1, 2))
+    if ok.any():
+        mouth_open = np.nanmean(np.linalg.norm(track[:, mouth] - rest[mouth], axis=-1), axis=1)
+        report["mouth_motion_px"] = [None if np.isnan(v) else round(float(v), 3) for v in mouth_open]
+    if video:
+        render_video(out / "performance.mp4", s, coeffs, t0_ns, wav, emotion)
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    (out / "summary.txt").write_text(summary_text(report))
+    return report
+
+
+def summary_text(r: dict) -> str:
+    lat, fr = r["latency"], r["frames"]
+    lines = [f"utterance {r['utterance_id']} ({r['emotion']}, {r['duration_s']} s)",
+             f"frames: {fr['blendshape_frames']}/{fr['blendshape_frames_expected']} blendshape, "
+             f"{fr['motor_frames']} motor ({fr['motor_frames_missing']} missing), "
+             f"{fr['camera_frames']} camera ({fr['camera_frames_missing']} missing), "
+             f"{fr['landmark_frames_without_face']} without a face"]
+    for stage, v in lat.items():
+        if isinstance(v, dict):
+            lines.append(f"latency {stage}: p50 {v['p50_ms']} ms, p99 {v['p99_ms']} ms (n={v['n']})")
+        else:
+            lines.append(f"latency {stage}: {v} ms")
+    avt = r.get("achieved_vs_target", {})
+    if avt.get("error_mm"):
+        lines.append("achieved vs target (mm): " + ", ".join(
+            f"{k} {v}" for k, v in avt["error_mm"].items()))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,179 @@
+"""Run one performance: start (or join) the deployment, play one utterance, record everything.
+
+Locally it starts a router, the recorder, the twin, actuation, vision, inverse and audio2bs as
+separate processes (in that order, each waited for by its liveliness token) and stops them after;
+with `connect` it joins a running deployment (a real head included) and starts nothing.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shared.keys import Keys
+from shared.launcher import Launcher, LaunchError, free_port, service_spec
+from shared.messages import Landmarks, ServoState, Utterance
+from shared.robot_spec import RobotSpec
+from shared.wire import now_ns
+from shared.zenoh_config import ZenohConfig, open_session
+
+log = logging.getLogger("morpheus.perform")
+STAGES = ("recorder", "twin", "actuation", "vision", "inverse", "audio2bs")
+
+
+class StageError(RuntimeError):
+    """A stage of the pipeline failed; the message names it and what to do."""
+
+
+@dataclass(frozen=True)
+class Speech:
+    pcm: np.ndarray  # (N,) int16 mono
+    sample_rate: int
+    text: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.pcm) / self.sample_rate
+
+
+@dataclass
+class Run:
+    out: Path
+    utterance_id: str
+    t0_ns: int
+    speech: Speech
+    emotion: str
+    timings: dict = field(default_factory=dict)
+
+
+def _stage_args(stage: str, spec_path: str | None, out: Path, twin_dir: Path,
+                spec: RobotSpec, extra: dict[str, list[str]]) -> list[str]:
+    args = ["--robot", spec_path] if spec_path and stage != "recorder" else []
+    if stage == "recorder":
+        args += ["--output", str(out / "session.mcap"), "--robot-id", spec.robot_id]
+    elif stage == "twin":
+        args += ["--set", f"link_dir={twin_dir}"]
+    elif stage == "actuation":
+        ports = ",".join(f"{b.name}={twin_dir / b.name}" for b in spec.boards)
+        args += ["--set", f"ports={ports}"]
+    return args + extra.get(stage, [])
+
+
+class Performer:
+    def __init__(self, spec: RobotSpec, spec_path: str | None, out: Path,
+                 connect: str | None = None, stage_args: dict[str, list[str]] | None = None,
+                 echo=None, ready_timeout: float = 120.0):
+        self.spec, self.spec_path, self.out = spec, spec_path, Path(out)
+        self.keys = Keys(spec.robot_id)
+        self.connect = connect
+        self.stage_args = stage_args or {}
+        self.echo = echo
+        self.ready_timeout = ready_timeout
+        self.launcher: Launcher | None = None
+        self.session = None
+
+    # -- the deployment ------------------------------------------------------------------------
+    def __enter__(self) -> "Performer":
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.connect:
+            self.session = open_session(ZenohConfig.client(self.connect))
+            return self
+        try:
+            self.start_local(f"tcp/127.0.0.1:{free_port()}")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start_local(self, endpoint: str) -> None:
+        twin_dir = self.out / ".twin-ports"
+        twin_dir.mkdir(parents=True, exist_ok=True)
+        self.launcher = Launcher(self.spec.robot_id, endpoint, echo=self.echo)
+        self.launcher.__enter__()
+        for stage in STAGES:
+            t = time.monotonic()
+            try:
+                self.launcher.start(service_spec(stage, _stage_args(
+                    stage, self.spec_path, self.out, twin_dir, self.spec, self.stage_args),
+                    ready_timeout=self.ready_timeout))
+            except LaunchError as e:
+                raise StageError(f"stage {stage} did not start: {e}\nRun it alone with `morpheus "
+                                 f"up {stage}` to see why.") from e
+            log.info("%s ready in %.1f s", stage, time.monotonic() - t)
+        self.session = open_session(ZenohConfig.client(endpoint))
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        if self.launcher is not None:
+            self.launcher.stop_all()
+            self.launcher = None
+
+    # -- one utterance -------------------------------------------------------------------------
+    def wait_for_face(self, timeout: float = 30.0) -> None:
+        """Vision sees the face (the twin camera is up and MediaPipe finds it)."""
+        seen = threading.Event()
+
+        def on(sample):
+            try:
+                if Landmarks.decode(sample.payload.to_bytes()).face_present:
+                    seen.set()
+            except ValueError:
+                pass
+
+        sub = self.session.declare_subscriber(self.keys.landmarks, on)
+        try:
+            if not seen.wait(timeout):
+                raise StageError(f"vision reported no face for {timeout:.0f} s: check the camera "
+                                 f"(`morpheus status vision`) and that a face is in view")
+        finally:
+            sub.undeclare()
+
+    def perform(self, speech: Speech, emotion: str, intensity: float = 1.0, style: int = 0,
+                lead_s: float = 1.5, tail_s: float = 1.5, progress=None) -> Run:
+        """Publish the utterance to start `lead_s` from now, wait until it has been played."""
+        utterance_id = f"perform-{uuid.uuid4().hex[:8]}"
+        ticks: list[ServoState] = []
+
+        def on_state(sample):
+            try:
+                st = ServoState.decode(sample.payload.to_bytes())
+            except ValueError:
+                return
+            if st.utterance_id == utterance_id:
+                ticks.append(st)
+
+        sub = self.session.declare_subscriber(self.keys.servo_state, on_state)
+        pub = self.session.declare_publisher(self.keys.utterance)
+        try:
+            t0 = now_ns() + int(lead_s * 1e9)
+            pub.put(Utterance(utterance_id, speech.sample_rate, speech.pcm, emotion=emotion,
+                              intensity=intensity, style=style, t0_ns=t0,
+                              text=speech.text).encode())
+            end = t0 + int((speech.duration_s + tail_s) * 1e9)
+            while now_ns() < end:
+                if self.launcher is not None:
+                    try:
+                        self.launcher.check()
+                    except LaunchError as e:
+                        raise StageError(f"a stage died mid-utterance: {e}") from e
+                if progress is not None:
+                    progress(max(0.0, (now_ns() - t0) / 1e9), bool(ticks))
+                time.sleep(0.1)
+            if not ticks:
+                raise StageError("the head never played the utterance: no servo/state tick "
+                                 "carried it. Check `morpheus status` for audio2bs, inverse and "
+                                 "actuation counters (rejected frames, stale timestamps).")
+        finally:
+            sub.undeclare()
+            pub.undeclare()
+        return Run(self.out, utterance_id, t0, speech, emotion)
