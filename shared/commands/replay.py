@@ -34,7 +34,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from shared.recording.config import ReplayConfig
-    from shared.recording.reader import info, metadata, open_messages
+    from shared.recording.reader import is_finished, metadata, open_messages, recover, topics
     from shared.recording.service import ReplayerService
     from shared.service import run_until_signalled
     from shared.service_cli import load_service_config
@@ -47,22 +47,21 @@ def run(args) -> int:
         changes["topics"] = tuple(args.topics)
     cfg = dataclasses.replace(cfg, **changes) if changes else cfg
     files = list(args.files)
-    topics = sorted({m.topic for m in open_messages(files, cfg.topics or None)})
-    if not topics:
+    names = topics(files, cfg.topics or None)
+    if not names:
         raise ValueError(f"nothing to replay: no messages in {files} match "
                          f"{list(cfg.topics) or 'any topic'}; see `morpheus log info FILE`")
     for f in files:
-        i = info(f)
-        if not i["finished"]:
-            print(f"{f}: not finished (recorder crashed?); replaying the {i['messages']} messages "
-                  "recovered", flush=True)
+        if not is_finished(f):
+            print(f"{f}: not finished (recorder crashed?); replaying the "
+                  f"{len(recover(f).messages)} messages recovered", flush=True)
     robot_id = args.robot_id or metadata(files[0]).get("morpheus", {}).get("robot_id", "replay")
     service = ReplayerService(robot_id=robot_id, zenoh=zenoh_config_from_args(args),
                               config=cfg, source=lambda: open_messages(files, cfg.topics or None),
-                              topics=topics)
+                              topics=names)
     run_until_signalled(service)
     s = service.stats
-    print(f"replayed {s.published} messages on {len(topics)} topics "
+    print(f"replayed {s.published} messages on {len(names)} topics "
           f"({s.loops_done} loop(s), worst lateness {s.max_late_ms:.2f} ms)", flush=True)
     return 0
 

@@ -151,6 +151,27 @@ def open_messages(paths: str | Path | Iterable[str | Path],
         yield from _iter_one(p, filters)
 
 
+def topics(paths: str | Path | Iterable[str | Path],
+           filters: Iterable[str] | None = None) -> list[str]:
+    """The topics that have messages, from the summary of finished files (no full read)."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    exprs = _key_filters(filters)
+    found: set[str] = set()
+    for p in map(_check, paths):
+        summary = None
+        if is_finished(p):
+            with open(p, "rb") as f:
+                summary = SeekingReader(f).get_summary()
+        if summary is not None and summary.statistics is not None:
+            counts = summary.statistics.channel_message_counts
+            found |= {c.topic for cid, c in summary.channels.items() if counts.get(cid)}
+        else:
+            rec = recover(p)
+            found |= {rec.channels[m.channel_id].topic for m in rec.messages}
+    return sorted(t for t in found if _matches(t, exprs))
+
+
 def metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """The metadata records of one file (name -> key/value map)."""
     path = _check(path)
