@@ -91,12 +91,9 @@ class ActuationCore:
             log.info("e-stop released by %r", msg.source)
             self.estop = None
 
-    def restart_motors(self, mask: np.ndarray) -> None:
-        """Motors whose board (re)started: they resume from the start pose."""
-        self.limiter.reset(mask, self.start_raw)
-
     def hold_motors(self, mask: np.ndarray, raw: np.ndarray) -> None:
-        self.limiter.reset(mask, raw)
+        """Motors whose board (re)started: they are at `raw` now and ramp from there."""
+        self.limiter.reset(mask, np.clip(raw, self.lo, self.hi))
 
     # -- the tick -----------------------------------------------------------------------------
     def tick(self, now_ns: int) -> TickOut:

@@ -55,6 +55,11 @@ class ServoDriver(ABC):
     def configure(self, channels: Iterable[int]) -> None:
         """Board-side settings sent once after each connect (none by default)."""
 
+    def read_positions(self, channels: Iterable[int]) -> dict[int, float]:
+        """Raw positions of the channels the board is still pulsing (a board that kept power
+        while the host was away); channels without pulses are left out."""
+        return {}
+
     @abstractmethod
     def health_query(self) -> tuple[bytes, int]:
         """(query bytes, answer length) for the periodic check that the board still answers."""
@@ -157,6 +162,14 @@ class MaestroDriver(ServoDriver):
             data += self.codec.set_speed(ch, self.speed) + self.codec.set_acceleration(ch,
                                                                                       self.accel)
         self._write(bytes(data))
+
+    def read_positions(self, channels: Iterable[int]) -> dict[int, float]:
+        out = {}
+        for ch in channels:
+            q = p.decode_u16(self._ask(self.codec.get_position(ch), 2, "Get Position"))
+            if q:  # 0: no pulses on this channel
+                out[ch] = q / 4.0 - self.board.pulse_offset_us
+        return out
 
     def frame_bytes(self, raw_by_channel: Mapping[int, float]) -> bytes:
         return self.codec.frame({ch: p.quarter_us(self.board, raw)

@@ -70,6 +70,9 @@ class ActuationService(Service):
                              reconnect_min_s=config.reconnect_min_s,
                              reconnect_max_s=config.reconnect_max_s)
             self.links.append((link, mask, chans))
+        # Where each motor resumes after its board (re)connects: the start pose, or the position
+        # the board reported it was still holding.
+        self.resume_raw = self.core.start_raw.copy()
         self.ticker = Ticker(config.rate_hz)
         self.tick_count = 0
         self.ids = np.array(spec.motor_ids, dtype=np.uint16)
@@ -112,12 +115,18 @@ class ActuationService(Service):
     def tick_once(self) -> None:
         now_ns = time.time_ns()
         restart = np.zeros(len(self.ids), dtype=bool)
-        for link, mask, _ in self.links:
-            if link.poll() or link.state == STARTUP:
-                restart |= mask  # power-up: hold the start pose, then ramp from it
+        for link, mask, chans in self.links:
+            holding = link.poll()
+            if holding is not None:
+                self.resume_raw[mask] = self.core.start_raw[mask]
+                for i, ch in chans:
+                    if ch in holding:
+                        self.resume_raw[i] = holding[ch]
+            if holding is not None or link.state == STARTUP:
+                restart |= mask  # power-up: hold the resume pose, then ramp from it
         with self._lock:
             if restart.any():
-                self.core.restart_motors(restart)
+                self.core.hold_motors(restart, self.resume_raw)
             out = self.core.tick(now_ns)
         sent = np.zeros(len(self.ids), dtype=bool)
         for link, mask, chans in self.links:
@@ -151,7 +160,8 @@ class ActuationService(Service):
         with self._lock:
             core = self.core.status()
         return {"actuation": {
-            **core, "ticks": self.ticker.ticks, "missed_ticks": self.ticker.missed,
+            **core, "rate_hz": self.cfg.rate_hz, "ticks": self.ticker.ticks,
+            "missed_ticks": self.ticker.missed,
             **self.ticker.jitter_ms(),
             "worst_bytes_per_frame": self.worst_bytes_per_frame,
             "boards": {link.board.name: link.status() for link, _, _ in self.links},

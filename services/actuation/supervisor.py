@@ -34,7 +34,8 @@ class BoardLink:
         self.clock = clock
         self._lock = threading.Lock()
         self._driver: ServoDriver | None = None
-        self._ready: ServoDriver | None = None  # connected by the connector, not yet taken
+        # Connected by the connector, not yet taken by the loop: (driver, positions it holds).
+        self._ready: tuple[ServoDriver, dict[int, float]] | None = None
         self.state = WAITING
         self.connects = 0
         self.losses = 0
@@ -58,7 +59,7 @@ class BoardLink:
         self._wake.set()
         self._thread.join(timeout=3.0)
         with self._lock:
-            for d in (self._driver, self._ready):
+            for d in (self._driver, self._ready[0] if self._ready else None):
                 if d is not None:
                     d.close()
             self._driver = self._ready = None
@@ -78,6 +79,7 @@ class BoardLink:
                 driver = self.open_driver(self.board)
                 driver.ping()  # power-up: no motion until the board answers
                 driver.configure(self.channels)
+                holding = driver.read_positions(self.channels)
             except BoardLost as e:
                 if driver is not None:
                     driver.close()
@@ -88,26 +90,29 @@ class BoardLink:
                 backoff = min(2 * backoff, self.backoff_max)
                 continue
             with self._lock:
-                self._ready = driver
-            log.info("board %s answered on %s", self.board.name, self.board.port)
+                self._ready = (driver, holding)
+            log.info("board %s answered on %s%s", self.board.name, self.board.port,
+                     f"; still pulsing {len(holding)} channels: resuming from there" if holding
+                     else "")
 
     # -- called by the loop -------------------------------------------------------------------
-    def poll(self) -> bool:
-        """Advance the state; True when the board has just (re)connected and its motors must
-        restart from the start pose."""
+    def poll(self) -> dict[int, float] | None:
+        """Advance the state. When the board has just (re)connected, return {channel: raw} of
+        the channels it is still pulsing (its motors resume from there, the rest from the start
+        pose); otherwise None."""
         now = self.clock()
         with self._lock:
             ready, self._ready = self._ready, None
         if ready is not None:
-            self._driver = ready
+            self._driver, holding = ready
             self.connects += 1
             self.state = STARTUP
             self._startup_until = now + self.startup_hold_s
             self._next_health = now + self.health_period_s
             self._health_sent_at = None
-            return True
+            return holding
         if self._driver is None:
-            return False
+            return None
         if self.state == STARTUP and now >= self._startup_until:
             self.state = RUNNING
         try:
@@ -122,7 +127,7 @@ class BoardLink:
                 self._next_health = now + self.health_period_s
         except BoardLost as e:
             self._lose(e)
-        return False
+        return None
 
     @property
     def connected(self) -> bool:

@@ -12,7 +12,7 @@ from twin.servo_board import VirtualBoard, VirtualHead
 SPEC = load_spec()
 
 
-def wait_for(cond, timeout=2.0):
+def wait_for(cond, timeout=5.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if cond():

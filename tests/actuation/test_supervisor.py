@@ -1,0 +1,75 @@
+"""Board links over real pseudo-terminals: power-up, resume pose, loss and reconnect."""
+import time
+
+import pytest
+import serial
+
+from services.actuation import protocol as p
+from services.actuation.driver import make_driver_factory
+from services.actuation.supervisor import DISCONNECTED, RUNNING, STARTUP, WAITING, BoardLink
+from shared.robot_spec import load_spec
+from twin.servo_board import VirtualBoard
+
+SPEC = load_spec()
+
+
+def link_for(board, **kw):
+    args = dict(startup_hold_s=0.1, health_period_s=0.2, health_answer_s=0.3,
+                reconnect_min_s=0.05, reconnect_max_s=0.2)
+    args.update(kw)
+    return BoardLink(board, [0, 1, 2], make_driver_factory(timeout_s=0.1), **args)
+
+
+def poll_until(link, cond, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    got = None
+    while time.monotonic() < deadline:
+        r = link.poll()
+        got = r if r is not None else got
+        if cond(got):
+            return got
+        time.sleep(0.01)
+    raise AssertionError(f"link stuck in {link.state}")
+
+
+def test_no_motion_until_the_board_answers_then_startup_then_running(tmp_path):
+    board = SPEC.board("maestro12")
+    vb = VirtualBoard(board.__class__(**{**board.__dict__, "port": str(tmp_path / "b")}),
+                      str(tmp_path / "b"))
+    link = link_for(vb.board)
+    link.start()
+    try:
+        time.sleep(0.3)  # nothing on the port yet
+        assert link.poll() is None and link.state == WAITING and not link.connected
+        vb.start()
+        holding = poll_until(link, lambda r: r is not None)
+        assert holding == {}  # a fresh board outputs no pulses
+        assert link.state == STARTUP
+        poll_until(link, lambda _: link.state == RUNNING)
+    finally:
+        link.stop()
+        vb.stop()
+
+
+def test_a_board_still_pulsing_reports_where_it_holds_and_loss_is_reconnected(tmp_path):
+    board = SPEC.board("maestro12")
+    board = board.__class__(**{**board.__dict__, "port": str(tmp_path / "b")})
+    with VirtualBoard(board, str(tmp_path / "b")) as vb:
+        with serial.Serial(str(tmp_path / "b"), 115200, timeout=0.2) as port:
+            port.write(p.MaestroCodec().set_target(1, p.quarter_us(board, 1234)))
+            time.sleep(0.05)
+        link = link_for(board)
+        link.start()
+        try:
+            holding = poll_until(link, lambda r: r is not None)
+            assert holding == {1: pytest.approx(1234.0)}
+            link.send({0: 1000.0, 1: 1234.0, 2: 1000.0})
+            vb.unplug()
+            link.send({0: 1000.0, 1: 1234.0, 2: 1000.0})
+            assert link.state == DISCONNECTED and link.losses == 1
+            time.sleep(0.3)
+            vb.replug()
+            poll_until(link, lambda r: r is not None)
+            assert link.connects == 2 and link.connected
+        finally:
+            link.stop()
