@@ -8,10 +8,10 @@ Choices, and why:
   and the definition of record is `shared/messages.py` (named in the file's metadata). Keys with no
   schema in `shared.keys.STREAMS` get schema id 0 ("no schema"), as the MCAP spec allows.
 - log time = wall clock at receipt; publish time = the payload's `stamp_ns` when it decodes, else the
-  Zenoh HLC timestamp, else the log time. Sequence numbers count per channel from 1.
+  Zenoh HLC timestamp, else the log time. Sequence numbers count per key from 1.
 - Chunks are closed by this class, not by the mcap Writer: when the open chunk holds
   `chunk_bytes` or is `flush_interval_s` old (checked on every message and on `tick()`), it is
-  compressed, written and the stream flushed. A SIGKILL therefore loses at most the open chunk:
+  compressed, written and the stream flushed (the header and metadata are flushed at once too). A SIGKILL therefore loses at most the open chunk:
   under `flush_interval_s` of messages (plus whatever was still queued in the process).
 - Split: a new numbered file when the current one reaches `split_bytes` or `split_seconds`; each
   file is a complete MCAP with its own metadata record (part number included).
@@ -61,8 +61,9 @@ class McapRecorder:
     """Writes received payloads into one or more MCAP files.
 
     `open_part(index)` returns a fresh binary stream for part `index` (0, 1, ...); this class writes
-    and finishes it, the caller closes it (`close_part`, default: `stream.close()` when the stream
-    has one and it is not a BytesIO the caller wants to read). Not thread-safe: one thread writes.
+    and finishes it, then hands it to `close_part` (when given: a file wants closing, a BytesIO a
+    test reads back does not). Sequence numbers run on across parts, so a gap shows a loss even at
+    a file boundary. Not thread-safe: one thread writes (the recorder service holds a lock).
     """
 
     def __init__(self, open_part: Callable[[int], IO[bytes]], *, metadata: dict[str, str],
@@ -82,6 +83,7 @@ class McapRecorder:
         self._stream: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._finished = False
+        self._seq: dict[str, int] = {}  # per key, across parts
         self._open_next()
 
     # -- parts -------------------------------------------------------------------------------
@@ -95,7 +97,6 @@ class McapRecorder:
         self._stream.flush()  # the header and metadata reach the file before any message does
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._seq: dict[int, int] = {}
         self._chunk_bytes = 0
         self._chunk_opened_ns: int | None = None
         self._part_first_log_ns: int | None = None
@@ -129,7 +130,6 @@ class McapRecorder:
                     "version": str(schema.VERSION)}
         cid = self._writer.register_channel(key, MessageEncoding.MessagePack, schema_id, meta)
         self._channels[key] = cid
-        self._seq[cid] = 0
         return cid
 
     # -- writing -----------------------------------------------------------------------------
@@ -159,8 +159,8 @@ class McapRecorder:
                                   log_time_ns - self._part_first_log_ns >= self.split_ns):
             self._roll()
         cid = self._channel(key)
-        self._seq[cid] += 1
-        self._writer.add_message(cid, log_time_ns, payload, publish_ns, self._seq[cid])
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
+        self._writer.add_message(cid, log_time_ns, payload, publish_ns, seq)
         if self._part_first_log_ns is None:
             self._part_first_log_ns = log_time_ns
         if self._chunk_opened_ns is None:

@@ -12,7 +12,7 @@ from shared.recording import reader
 from shared.recording.config import RecorderConfig, ReplayConfig
 from shared.recording.writer import McapRecorder
 from tests.recording.publisher import example_items
-from tests.support.fabric import client_session, in_process_router
+from tests.support.fabric import in_process_router
 
 K = Keys("testbot")
 

@@ -8,7 +8,6 @@ from collections import defaultdict
 import pytest
 from mcap.reader import SeekingReader
 
-from shared import messages as m
 from shared.commands.status import collect
 from shared.keys import Keys, schema_for
 from shared.recording import reader
@@ -148,8 +147,7 @@ def test_sigkill_loses_under_a_second_and_the_stream_reader_recovers_the_rest(fa
         with open(out, "rb") as f:  # no footer: the seeking reader cannot open it
             list(SeekingReader(f).iter_messages())
     got = list(reader.open_messages(out))
-    stamps = sorted(m.BlendshapeFrame.decode(x.data).stamp_ns if x.topic == K.blendshapes
-                    else schema_for(x.topic).decode(x.data).stamp_ns for x in got)
+    stamps = sorted(schema_for(x.topic).decode(x.data).stamp_ns for x in got)
     lost_s = (killed_ns - stamps[-1]) / 1e9
     print(f"\nSIGKILL: {len(got)} messages recovered, last one published {lost_s:.3f} s before "
           f"the kill ({(stamps[-1] - first_ns) / 1e9:.2f} s into the run)")

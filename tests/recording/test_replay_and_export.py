@@ -3,7 +3,6 @@ import base64
 import json
 import threading
 
-import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -122,6 +121,8 @@ def test_export_jsonl_reads_back_with_arrays_as_lists_and_bytes_as_base64(tmp_pa
 
 
 def test_export_json_mcap_has_json_channels_whose_messages_match_their_json_schemas(tmp_path):
+    # jsonschema is a dev dependency (pyproject [dev]); without it this test says so and skips.
+    jsonschema = pytest.importorskip("jsonschema")
     items = example_items("testbot")
     path = record(tmp_path / "ex.mcap", [(k, p, 1000 + i) for i, (k, p) in enumerate(items)])
     out = tmp_path / "ex.json.mcap"

@@ -165,3 +165,12 @@ def test_writing_after_finish_is_refused():
     rec.finish()  # idempotent
     with pytest.raises(RuntimeError, match="finished"):
         rec.write(K.estop, b"x", 1)
+
+
+def test_sequence_numbers_run_on_across_split_parts(tmp_path):
+    rec, paths = file_recorder(tmp_path, split_seconds=1.0)
+    for i in range(15):
+        rec.write(K.estop, m.Estop(False).encode(), int(i * 0.1e9))
+    rec.finish()
+    assert len(paths) == 2
+    assert [x.sequence for x in reader.open_messages(paths)] == list(range(1, 16))
