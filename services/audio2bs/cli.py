@@ -1,0 +1,87 @@
+"""`morpheus audio2bs`: run the audio2bs service, or `morpheus audio2bs infer` offline.
+
+    morpheus audio2bs [--set checkpoint=PATH] [--connect tcp/HOST:7447]
+    morpheus audio2bs infer --wav speech.wav --emotion auto --out frames.csv
+        [--layout 33|arkit52] [--intensity 1.0] [--style 0] [--checkpoint PATH]
+
+`infer` opens no Zenoh session: it writes one row per 30 fps frame, with a header row of the
+blendshape names (`.npy` outputs hold the bare (frames, columns) array).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from shared.emotions import EMOTION_CONTROLS
+from shared.service_cli import add_service_args
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_service_args(p)
+    sub = p.add_subparsers(dest="audio2bs_cmd", metavar="[infer]")
+    inf = sub.add_parser("infer", help="speech file -> blendshape frames (CSV or .npy), offline")
+    inf.add_argument("--wav", type=Path, required=True, help="speech audio (wav/flac/ogg, mono "
+                                                              "or mixed down)")
+    inf.add_argument("--out", type=Path, required=True, help="frames.csv or frames.npy")
+    inf.add_argument("--emotion", default="auto", choices=EMOTION_CONTROLS)
+    inf.add_argument("--intensity", type=float, default=1.0)
+    inf.add_argument("--style", type=int, default=0)
+    inf.add_argument("--layout", default="33", choices=("33", "arkit52"),
+                     help="33 Morpheus names, or the 52-name ARKit layout (unused shapes 0)")
+    inf.add_argument("--format", default=None, choices=("csv", "npy"),
+                     help="default: from the --out suffix")
+    inf.add_argument("--checkpoint", type=Path, default=None)
+    inf.add_argument("--max-seconds", type=float, default=4 * 3600.0)
+    inf.add_argument("--threads", type=int, default=2)
+
+
+def read_audio(path: Path):
+    import soundfile as sf
+
+    if not path.exists():
+        raise FileNotFoundError(f"no audio file at {path}")
+    try:
+        data, rate = sf.read(str(path), dtype="float32", always_2d=False)
+    except (RuntimeError, sf.LibsndfileError) as e:
+        raise ValueError(f"cannot read {path} as audio ({e}); convert it to a wav file") from e
+    return data, int(rate)
+
+
+def infer(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from services.audio2bs.runtime import DEFAULT_CHECKPOINT, Audio2BS
+    from shared.blendshapes import ARKIT_52, BLENDSHAPES, to_arkit
+
+    fmt = args.format or ("npy" if args.out.suffix == ".npy" else "csv")
+    pcm, rate = read_audio(args.wav)
+    model = Audio2BS.load(args.checkpoint or DEFAULT_CHECKPOINT, max_seconds=args.max_seconds,
+                          threads=args.threads)
+    r = model.utterance(pcm, rate, emotion=args.emotion, intensity=args.intensity,
+                        style=args.style)
+    for w in r.warnings:
+        print(f"audio2bs infer: warning: {w}", file=sys.stderr)
+    frames, names = r.frames, BLENDSHAPES
+    if args.layout == "arkit52":
+        frames, names = to_arkit(frames), ARKIT_52
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if fmt == "npy":
+        np.save(args.out, frames.astype(np.float32))
+    else:
+        np.savetxt(args.out, frames, delimiter=",", fmt="%.5f", header=",".join(names),
+                   comments="")
+    print(json.dumps({"out": str(args.out), "frames": len(frames), "fps": 30.0,
+                      "emotion": r.emotion, "columns": len(names)}))
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "audio2bs_cmd", None) == "infer":
+        return infer(args)
+    from services.audio2bs.config import Audio2BSConfig
+    from services.audio2bs.service import build_service
+    from shared.service_cli import start_service
+
+    return start_service(args, build_service, Audio2BSConfig, "audio2bs")

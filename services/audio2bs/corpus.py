@@ -1,0 +1,336 @@
+"""The training corpus, synthesized here: sentences x emotions x voices, with exact ground truth.
+
+Each utterance is rendered by espeak-ng with the emotion's prosody (pitch level and range, rate,
+loudness, pauses between words) blended with neutral by the utterance's intensity and shifted by a
+per-speaker style; its phoneme events give the ground-truth blendshapes (`groundtruth`). Audio is
+resampled to 16 kHz and lightly augmented (gain, noise, EQ, reverb). All renderings of one sentence
+by one voice form a group: the same content in different emotions, the pseudo-pairs of training.
+Held-out voices and held-out sentences make the test split.
+
+Splits are stored as one .npz each (variable-length sequences concatenated with offsets), built by
+`build_corpus` in parallel processes (fresh interpreters: `spawn`).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.audio2bs import features as F
+from services.audio2bs.espeak import Prosody, synthesize
+from services.audio2bs.groundtruth import FaceStyle, ground_truth
+from shared.emotions import EMOTION_INDEX, EMOTIONS
+
+log = logging.getLogger("morpheus.audio2bs.corpus")
+
+# Prosody of each emotion at intensity 1: (rate wpm, pitch, pitch range, volume, word gap x10 ms).
+EMOTION_PROSODY: dict[str, tuple[float, float, float, float, float]] = {
+    "neutral": (170, 50, 45, 100, 0),
+    "happy": (190, 68, 85, 120, 0),
+    "angry": (180, 40, 70, 165, 2),
+    "sad": (125, 32, 10, 70, 4),
+    "fear": (220, 75, 25, 90, 3),
+    "disgust": (135, 38, 55, 105, 6),
+    "surprise": (165, 88, 100, 130, 1),
+}
+assert set(EMOTION_PROSODY) == set(EMOTIONS)
+
+TRAIN_VOICES = ("en-us+m1", "en-us+f2", "en+m3", "en+f1", "en-gb-x-rp+m4", "en-us-nyc+f4",
+                "en-029+m6", "en-gb-scotland+f5")
+TEST_VOICES = ("en-us+m7", "en-gb-x-rp+f3")
+
+_SUBJECTS = ("the old man", "my sister", "a small dog", "the teacher", "our neighbour",
+             "the pilot", "a young girl", "the doctor", "my brother", "the farmer", "nobody",
+             "the children", "a strange bird", "the captain", "your friend", "the baker",
+             "everyone", "the mayor", "a tired student", "the robot")
+_VERBS = ("found", "painted", "carried", "watched", "opened", "forgot", "cleaned", "bought",
+          "dropped", "fixed", "threw", "pushed", "touched", "brought", "hid", "measured",
+          "chose", "borrowed", "followed", "wanted")
+_OBJECTS = ("a red balloon", "the heavy box", "my blue jacket", "the broken window",
+            "a bag of apples", "the map of the city", "a golden ring", "the wooden boat",
+            "three bottles of milk", "the big yellow bus", "a photo of the beach",
+            "the kitchen door", "a cup of hot coffee", "the piano", "some fresh bread",
+            "the lost keys", "a pair of shoes", "the mountain bike", "a jar of honey",
+            "the evening paper")
+_TAILS = ("", "", "yesterday", "this morning", "at the station", "in the garden",
+          "before lunch", "after the storm", "for the party", "near the bridge", "again",
+          "very quickly", "without a word", "on Friday", "by the river")
+_FIXED = ("look at the sky", "I cannot believe what you just told me",
+          "we are going to the beach tomorrow", "please close the door behind you",
+          "where did you put my glasses", "that was the best meal of my life",
+          "the train leaves at seven", "nobody answered the phone",
+          "you should have seen his face", "it is raining again",
+          "what a wonderful surprise", "leave me alone", "the lights went out",
+          "I think something moved over there", "thank you for waiting",
+          "how could you do this to me", "the music is far too loud",
+          "she smiled and waved goodbye", "we lost the game by one point",
+          "there is a spider on the wall")
+
+
+def sentences(n: int, seed: int, exclude: set[str] = frozenset()) -> list[str]:
+    """n distinct sentences from a small grammar (plus fixed ones), none in `exclude`."""
+    rng = np.random.default_rng(seed)
+    pool = [s for s in _FIXED if s not in exclude]
+    rng.shuffle(pool)
+    out: list[str] = []
+    for s in pool[: n // 5]:
+        out.append(s)
+    seen = set(out) | set(exclude)
+    while len(out) < n:
+        parts = [_SUBJECTS[rng.integers(len(_SUBJECTS))], _VERBS[rng.integers(len(_VERBS))],
+                 _OBJECTS[rng.integers(len(_OBJECTS))], _TAILS[rng.integers(len(_TAILS))]]
+        s = " ".join(p for p in parts if p)
+        if s not in seen:
+            seen.add(s)
+            out.append(s)
+    return out
+
+
+@dataclass(frozen=True)
+class CorpusConfig:
+    # 80 sentences x 8 voices x 7 emotions = 4480 utterances (~3 h of speech): enough for the
+    # small model to generalise to unseen voices, and built in ~2 minutes on 2 cores.
+    train_sentences: int = 80
+    test_sentences: int = 12  # held-out sentences, spoken by the held-out voices
+    train_voices: tuple[str, ...] = TRAIN_VOICES
+    test_voices: tuple[str, ...] = TEST_VOICES
+    emotions: tuple[str, ...] = EMOTIONS
+    intensity_range: tuple[float, float] = (0.35, 1.0)  # per utterance, uniform
+    augment: float = 0.7  # probability that a training utterance is augmented at all
+    seed: int = 0
+    workers: int = 2  # processes (the machine has 2 cores)
+
+    def __post_init__(self):
+        if self.train_sentences < 1 or self.test_sentences < 1:
+            raise ValueError("corpus needs at least one train and one test sentence")
+        if set(self.train_voices) & set(self.test_voices):
+            raise ValueError("test voices must be held out: remove them from train_voices")
+        bad = [e for e in self.emotions if e not in EMOTION_INDEX]
+        if bad:
+            raise ValueError(f"unknown emotions {bad}; choose from {EMOTIONS}")
+        lo, hi = self.intensity_range
+        if not 0 <= lo <= hi <= 1:
+            raise ValueError(f"intensity_range {self.intensity_range} must satisfy 0<=lo<=hi<=1")
+
+
+@dataclass(frozen=True)
+class Item:
+    """One utterance to render."""
+    text: str
+    sentence: int
+    voice: str
+    voice_index: int
+    emotion: str
+    intensity: float
+    group: int  # sentence x voice: same content, different emotions
+    seed: int
+    augment: bool
+
+
+def speaker_prosody(voice_index: int) -> tuple[float, float, float]:
+    """A voice's own style: (pitch offset, range offset, rate factor)."""
+    r = np.random.default_rng(500 + voice_index)
+    return float(r.uniform(-8, 8)), float(r.uniform(-10, 10)), float(r.uniform(0.92, 1.08))
+
+
+def prosody_for(voice: str, voice_index: int, emotion: str, intensity: float,
+                rng: np.random.Generator | None = None) -> Prosody:
+    """The emotion's prosody blended with neutral by intensity, plus the speaker's style."""
+    neu, emo = np.array(EMOTION_PROSODY["neutral"]), np.array(EMOTION_PROSODY[emotion])
+    rate, pitch, prange, vol, gap = neu + intensity * (emo - neu)
+    dp, dr, fr = speaker_prosody(voice_index)
+    jit = rng.normal(0, 1, 3) if rng is not None else np.zeros(3)
+    return Prosody(voice=voice, rate=int(np.clip(rate * fr * (1 + 0.03 * jit[0]), 80, 450)),
+                   pitch=int(np.clip(pitch + dp + 2 * jit[1], 0, 100)),
+                   pitch_range=int(np.clip(prange + dr + 3 * jit[2], 0, 100)),
+                   volume=int(np.clip(vol, 0, 200)), word_gap=int(round(gap)))
+
+
+def augment(pcm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Light, random channel effects on 16 kHz audio: gain, EQ, reverb, noise."""
+    from scipy.signal import butter, fftconvolve, sosfilt
+
+    x = pcm.astype(np.float32)
+    if rng.random() < 0.5:  # EQ: a gentle low-pass or high-pass
+        if rng.random() < 0.5:
+            sos = butter(2, rng.uniform(3000, 7000), "low", fs=F.SAMPLE_RATE, output="sos")
+        else:
+            sos = butter(1, rng.uniform(80, 300), "high", fs=F.SAMPLE_RATE, output="sos")
+        x = sosfilt(sos, x).astype(np.float32)
+    if rng.random() < 0.4:  # reverb: exponentially decaying noise, RT60 0.1-0.4 s
+        rt60 = rng.uniform(0.1, 0.4)
+        n = int(rt60 * F.SAMPLE_RATE)
+        t = np.arange(n) / F.SAMPLE_RATE
+        ir = rng.normal(0, 1, n) * np.exp(-6.9 * t / rt60)
+        ir = ir / np.sqrt(np.sum(ir ** 2)) * rng.uniform(0.1, 0.35)
+        ir[0] = 1.0
+        x = fftconvolve(x, ir)[: len(x)].astype(np.float32)
+    x *= np.float32(10 ** (rng.uniform(-3, 3) / 20))  # gain, dB
+    if rng.random() < 0.6:  # noise at 25-45 dB SNR
+        p = float(np.mean(x ** 2)) + 1e-12
+        snr = rng.uniform(25, 45)
+        x = x + rng.normal(0, np.sqrt(p / 10 ** (snr / 10)), len(x)).astype(np.float32)
+    return np.clip(x, -1, 1).astype(np.float32)
+
+
+def render(item: Item, keep_pcm: bool = False) -> dict:
+    """Synthesize one item -> features, ground truth and labels."""
+    rng = np.random.default_rng(item.seed)
+    speech = synthesize(item.text, prosody_for(item.voice, item.voice_index, item.emotion,
+                                               item.intensity, rng))
+    pcm = F.resample(speech.pcm, speech.sample_rate)
+    if item.augment:
+        pcm = augment(pcm, rng)
+    k = F.num_frames(len(pcm))
+    bs = ground_truth(speech.phonemes, k, item.emotion, item.intensity,
+                      FaceStyle.from_seed(item.voice_index))
+    out = {"mel": F.logmel(pcm).astype(np.float16), "bs": bs.astype(np.float16),
+           "phonemes": [(p.name, p.start_s, p.end_s) for p in speech.phonemes]}
+    if keep_pcm:
+        out["pcm"] = np.round(np.clip(pcm, -1, 1) * 32767).astype(np.int16)
+    return out
+
+
+def plan(cfg: CorpusConfig) -> dict[str, list[Item]]:
+    """Every utterance of both splits, deterministic in cfg.seed."""
+    train_s = sentences(cfg.train_sentences, cfg.seed)
+    test_s = sentences(cfg.test_sentences, cfg.seed + 1, exclude=set(train_s))
+    rng = np.random.default_rng(cfg.seed)
+    splits: dict[str, list[Item]] = {"train": [], "test": []}
+    group = 0
+    for split, sents, voices, vi0 in (("train", train_s, cfg.train_voices, 0),
+                                      ("test", test_s, cfg.test_voices, len(cfg.train_voices))):
+        for si, text in enumerate(sents):
+            for vj, voice in enumerate(voices):
+                for emo in cfg.emotions:
+                    lo, hi = cfg.intensity_range
+                    inten = 1.0 if emo == "neutral" else float(rng.uniform(lo, hi))
+                    aug = split == "train" and rng.random() < cfg.augment
+                    splits[split].append(Item(text, si, voice, vi0 + vj, emo, round(inten, 3),
+                                              group, int(rng.integers(1 << 31)), aug))
+                group += 1
+    return splits
+
+
+def _render_many(args: tuple[list[Item], bool]) -> list[dict]:
+    items, keep = args
+    return [render(it, keep) for it in items]
+
+
+def pack(items: list[Item], rendered: list[dict]) -> dict[str, np.ndarray]:
+    """Concatenate a split into flat arrays with offsets."""
+    def offsets(key):
+        return np.concatenate([[0], np.cumsum([len(r[key]) for r in rendered])]).astype(np.int64)
+
+    out = {"mel": np.concatenate([r["mel"] for r in rendered]), "mel_off": offsets("mel"),
+           "bs": np.concatenate([r["bs"] for r in rendered]), "bs_off": offsets("bs"),
+           "emotion": np.array([EMOTION_INDEX[i.emotion] for i in items], np.int64),
+           "intensity": np.array([i.intensity for i in items], np.float32),
+           "voice": np.array([i.voice_index for i in items], np.int64),
+           "sentence": np.array([i.sentence for i in items], np.int64),
+           "group": np.array([i.group for i in items], np.int64),
+           "text": np.array([i.text for i in items]),
+           "phonemes": np.array([json.dumps(r["phonemes"]) for r in rendered])}
+    if "pcm" in rendered[0]:
+        out["pcm"] = np.concatenate([r["pcm"] for r in rendered])
+        out["pcm_off"] = offsets("pcm")
+    return out
+
+
+def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
+                 progress: bool = True) -> dict[str, Path]:
+    """Render both splits into out_dir/{train,test}.npz (+ corpus.json); returns the paths."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for split, items in plan(cfg).items():
+        keep = split == "test"
+        chunks = [items[i:i + 64] for i in range(0, len(items), 64)]
+        rendered: list[dict] = []
+        bar = tqdm(total=len(items), desc=f"corpus {split}", disable=not progress, unit="utt")
+        if cfg.workers > 1 and len(chunks) > 1:
+            with mp.get_context("spawn").Pool(cfg.workers) as pool:
+                for res in pool.imap(_render_many, [(c, keep) for c in chunks]):
+                    rendered.extend(res)
+                    bar.update(len(res))
+        else:
+            for c in chunks:
+                rendered.extend(_render_many((c, keep)))
+                bar.update(len(c))
+        bar.close()
+        path = out_dir / f"{split}.npz"
+        np.savez(path, **pack(items, rendered))
+        paths[split] = path
+    meta = {"config": asdict(cfg), "voices": list(cfg.train_voices) + list(cfg.test_voices),
+            "emotions": list(cfg.emotions), "fps": F.FPS, "sample_rate": F.SAMPLE_RATE}
+    (out_dir / "corpus.json").write_text(json.dumps(meta, indent=1))
+    return paths
+
+
+@dataclass
+class Split:
+    """A loaded split: per-utterance sequences as views into the flat arrays."""
+    mel: np.ndarray
+    mel_off: np.ndarray
+    bs: np.ndarray
+    bs_off: np.ndarray
+    emotion: np.ndarray
+    intensity: np.ndarray
+    voice: np.ndarray
+    sentence: np.ndarray
+    group: np.ndarray
+    text: np.ndarray
+    pcm: np.ndarray | None = None
+    pcm_off: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.emotion)
+
+    def mel_of(self, i: int) -> np.ndarray:
+        return self.mel[self.mel_off[i]:self.mel_off[i + 1]]
+
+    def bs_of(self, i: int) -> np.ndarray:
+        return self.bs[self.bs_off[i]:self.bs_off[i + 1]]
+
+    def pcm_of(self, i: int) -> np.ndarray:
+        if self.pcm is None:
+            raise ValueError("this split was stored without audio (only the test split has it)")
+        return self.pcm[self.pcm_off[i]:self.pcm_off[i + 1]]
+
+    def subset(self, idx) -> "Split":
+        """The utterances `idx`, re-packed."""
+        idx = list(idx)
+
+        def cat(get):
+            parts = [get(i) for i in idx]
+            return np.concatenate(parts), np.concatenate(
+                [[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+
+        mel, mo = cat(self.mel_of)
+        bs, bo = cat(self.bs_of)
+        pcm = po = None
+        if self.pcm is not None:
+            pcm, po = cat(self.pcm_of)
+        sel = np.asarray(idx)
+        return Split(mel, mo, bs, bo, self.emotion[sel], self.intensity[sel], self.voice[sel],
+                     self.sentence[sel], self.group[sel], self.text[sel], pcm, po)
+
+
+def load_split(path: Path) -> Split:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no corpus split at {path}; build it with "
+                                f"`morpheus train audio2bs --corpus-only` (a few minutes)")
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    return Split(mel=d["mel"], mel_off=d["mel_off"], bs=d["bs"], bs_off=d["bs_off"],
+                 emotion=d["emotion"], intensity=d["intensity"], voice=d["voice"],
+                 sentence=d["sentence"], group=d["group"], text=d["text"],
+                 pcm=d.get("pcm"), pcm_off=d.get("pcm_off"))

@@ -1,0 +1,262 @@
+"""Inference: whole utterances and streams, from one loaded checkpoint.
+
+`Audio2BS.utterance(pcm, rate, ...)` decodes a clip block by block (bounded memory for long
+audio); `Audio2BS.stream(...)` returns a `Stream` that takes PCM chunks and returns the frames that
+became final. Both run the same network over windows that cover its receptive field, so with an
+emotion label the streamed frames equal the whole-clip frames; with `auto` the stream's emotion is
+the running mean of what it has heard so far (the clip uses the whole clip's mean).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.audio2bs import features as F
+from shared.blendshapes import NUM_BLENDSHAPES
+from shared.emotions import AUTO, EMOTION_INDEX, EMOTIONS
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "audio2bs" / "audio2bs.pt"
+
+
+@dataclass
+class Result:
+    frames: np.ndarray  # (K, 33) float32 in [0, 1], frame k at k / 30 s
+    emotion: str  # the label used, or the recognised one for `auto`
+    probabilities: np.ndarray  # (7,) emotion posterior from the audio
+    warnings: list[str] = field(default_factory=list)
+
+
+def _check_controls(emotion: str, intensity: float, style: int) -> None:
+    if emotion != AUTO and emotion not in EMOTION_INDEX:
+        raise ValueError(f"emotion {emotion!r} is not one of {EMOTIONS + (AUTO,)}")
+    if not 0.0 <= float(intensity) <= 1.0:
+        raise ValueError(f"intensity {intensity} must be in [0, 1]")
+    if int(style) < 0:
+        raise ValueError(f"style {style} must be >= 0 (0 = any speaker)")
+
+
+class Audio2BS:
+    """A loaded audio2bs model (thread-safe: one forward at a time)."""
+
+    def __init__(self, net, mean: np.ndarray, std: np.ndarray, *, max_seconds: float = 3600.0,
+                 block_frames: int = 512, threads: int = 1):
+        import torch
+
+        torch.set_num_threads(threads)
+        self.net = net.eval()
+        self.cfg = net.cfg
+        self.mean, self.std = mean.astype(np.float32), std.astype(np.float32)
+        self.max_seconds = max_seconds
+        self.block = block_frames
+        self.lock = threading.Lock()
+        # decoder context: each layer looks attn_past back and attn_future ahead
+        self.dec_past = self.cfg.n_layers * self.cfg.attn_past
+        self.dec_future = self.cfg.n_layers * self.cfg.attn_future
+
+    @classmethod
+    def load(cls, path: Path | str = DEFAULT_CHECKPOINT, **kw) -> "Audio2BS":
+        from services.audio2bs.train import build_net, load_checkpoint
+
+        ck = load_checkpoint(Path(path))
+        return cls(build_net(ck), np.asarray(ck["norm_mean"]), np.asarray(ck["norm_std"]), **kw)
+
+    @property
+    def n_styles(self) -> int:
+        return self.cfg.n_styles
+
+    # -- shared pieces ---------------------------------------------------------------------
+    def _norm(self, feats: np.ndarray) -> np.ndarray:
+        return (feats - self.mean) / self.std
+
+    def prepare(self, pcm: np.ndarray, rate: int) -> tuple[np.ndarray, list[str]]:
+        """Any mono PCM at any rate -> float 16 kHz, with warnings; raises AudioError if unusable."""
+        x = F.to_float(pcm)
+        if not isinstance(rate, (int, np.integer)) or rate <= 0:
+            raise F.AudioError(f"sample rate must be a positive integer, got {rate!r}")
+        warnings = F.check_audio(x, int(rate), self.max_seconds)
+        return F.resample(x, int(rate)), warnings
+
+    def _z(self, emotion: str, z_audio):
+        import torch
+
+        if emotion == AUTO:
+            return z_audio
+        return self.net.label_emb(torch.tensor([EMOTION_INDEX[emotion]]))
+
+    def _decode_window(self, content, z, intensity: float, style: int):
+        import torch
+
+        T = content.shape[1]
+        mask = torch.ones(1, T)
+        return self.net.decode(content, mask, z, torch.tensor([float(intensity)]),
+                               torch.tensor([int(style) % self.n_styles]))[0]
+
+    # -- whole utterances ------------------------------------------------------------------
+    def utterance(self, pcm: np.ndarray, rate: int, emotion: str = AUTO, intensity: float = 1.0,
+                  style: int = 0) -> Result:
+        import torch
+
+        _check_controls(emotion, intensity, style)
+        x, warnings = self.prepare(pcm, rate)
+        feats = self._norm(F.clip_features(x)).astype(np.float32)  # (K, 256)
+        K = len(feats)
+        with self.lock, torch.no_grad():
+            xt = torch.from_numpy(feats)[None]
+            mask = torch.ones(1, K)
+            content = self.net.encode_content(xt, mask)  # (1, K, d)
+            z_audio = self.net.pool(self.net.emotion_frames(xt, mask, content), mask)
+            probs = torch.softmax(self.net.classify(z_audio), -1)[0].numpy()
+            z = self._z(emotion, z_audio)
+            out = np.empty((K, NUM_BLENDSHAPES), np.float32)
+            for s in range(0, K, self.block):
+                e = min(s + self.block, K)
+                lo, hi = max(0, s - self.dec_past), min(K, e + self.dec_future)
+                y = self._decode_window(content[:, lo:hi], z, intensity, style)
+                out[s:e] = y[s - lo:e - lo].numpy()
+        label = EMOTIONS[int(probs.argmax())] if emotion == AUTO else emotion
+        return Result(out, label, probs, warnings)
+
+    def stream(self, emotion: str = AUTO, intensity: float = 1.0, style: int = 0,
+               rate: int = F.SAMPLE_RATE) -> "Stream":
+        _check_controls(emotion, intensity, style)
+        return Stream(self, emotion, float(intensity), int(style), int(rate))
+
+
+class Stream:
+    """Chunked inference with bounded look-ahead. `push(chunk)` returns the frames that became
+    final (never revised later); `finish()` returns the rest. Frame k is final once the audio up
+    to k/30 s + `lookahead_s` has arrived."""
+
+    def __init__(self, model: Audio2BS, emotion: str, intensity: float, style: int, rate: int):
+        if not 4000 <= rate <= 192000:
+            raise F.AudioError(f"stream sample rate {rate} Hz is not speech audio (4-192 kHz)")
+        self.m, self.emotion, self.intensity, self.style, self.rate = (model, emotion, intensity,
+                                                                       style, rate)
+        cfg = model.cfg
+        self.enc_past = sum(cfg.conv_kernel - 1 - f for f in cfg.enc_future)
+        self.enc_future = sum(cfg.enc_future)
+        self.pcm = np.zeros(0, np.float32)  # all 16 kHz audio so far (trimmed from the left)
+        self.pcm_first = 0  # absolute index of self.pcm[0]
+        self.mel = np.zeros((0, F.N_MELS), np.float32)  # mel frames from mel_first on
+        self.mel_first = 0
+        self.n_mel = 0  # mel frames computed
+        self.emitted = 0  # blendshape frames returned
+        self.emo_sum = None
+        self.emo_count = 0
+        self.emo_done = 0  # feature frames whose emotion features are summed
+        self.finished = False
+        self.samples_in = 0
+        self.probabilities = np.full(len(EMOTIONS), 1.0 / len(EMOTIONS), np.float32)
+
+    @property
+    def lookahead_s(self) -> float:
+        """Audio needed past a frame's time before it is final (algorithmic look-ahead)."""
+        cfg = self.m.cfg
+        return cfg.receptive_future / F.FPS + (F.LOOKAHEAD_SAMPLES + F.HOP / 2) / F.SAMPLE_RATE
+
+    @property
+    def recognised(self) -> str:
+        return self.emotion if self.emotion != AUTO else EMOTIONS[int(self.probabilities.argmax())]
+
+    def _features(self, k0: int, k1: int) -> np.ndarray:
+        """Normalised features of frames k0..k1-1 from the stored mel frames."""
+        return self.m._norm(F.stack(self.mel, np.arange(k0, k1), self.mel_first))
+
+    def push(self, chunk: np.ndarray) -> np.ndarray:
+        """Add audio (int16 or float, at the stream's rate); returns (n, 33) newly final frames."""
+        if self.finished:
+            raise ValueError("this stream has finished; start a new one")
+        x = F.to_float(chunk)
+        if self.rate != F.SAMPLE_RATE:
+            x = F.resample(x, self.rate)  # per chunk: edge effects < 1 ms at chunk joins
+        self.samples_in += len(x)
+        if self.samples_in / F.SAMPLE_RATE > self.m.max_seconds:
+            raise F.AudioError(f"the stream passed {self.m.max_seconds:.0f} s; end it with a "
+                               f"final chunk and start a new one")
+        self.pcm = np.concatenate([self.pcm, x])
+        return self._advance(final=False)
+
+    def finish(self) -> np.ndarray:
+        """End of stream: the remaining frames (the audio ends with silence)."""
+        if self.finished:
+            return np.zeros((0, NUM_BLENDSHAPES), np.float32)
+        out = self._advance(final=True)
+        self.finished = True
+        return out
+
+    def _advance(self, final: bool) -> np.ndarray:
+        import torch
+
+        n_abs = self.pcm_first + len(self.pcm)  # absolute samples received
+        if final:
+            k_total = F.num_frames(n_abs)
+            mel_avail = F.stack_indices(np.array([max(k_total - 1, 0)]))[0, -1] + 1
+        else:
+            # mel frame j is complete when its window (centre 160 j, +-200) has arrived
+            mel_avail = max(0, (n_abs - F.WIN // 2) // F.HOP + 1)
+        if mel_avail > self.n_mel:  # compute the new mel frames on the absolute grid
+            new = F.mel_frames_from(self.pcm, self.pcm_first, self.n_mel, mel_avail - self.n_mel)
+            self.mel = np.concatenate([self.mel, new])
+            self.n_mel = mel_avail
+        # feature frames whose stacked mel frames all exist
+        if final:
+            feat_avail = F.num_frames(n_abs)
+        else:
+            k = int(np.floor((self.n_mel - 1 - (F.STACK + F.STACK_OFFSET - 1) - 0.5) * F.FPS
+                             / 100.0)) + 1
+            while k > 0 and F.stack_indices(np.array([k - 1]))[0, -1] >= self.n_mel:
+                k -= 1
+            while F.stack_indices(np.array([k]))[0, -1] < self.n_mel:
+                k += 1
+            feat_avail = max(0, k)
+        ready = feat_avail if final else max(0, feat_avail - self.m.cfg.receptive_future)
+        if ready <= self.emitted and not (final and feat_avail > self.emo_done):
+            return np.zeros((0, NUM_BLENDSHAPES), np.float32)
+        # the window must cover the decoder's and content encoder's past for the first frame to
+        # emit, and the (causal) emotion encoder's past for the first new emotion frame
+        ctx = self.enc_past + self.m.dec_past + 2
+        emo_ctx = self.m.cfg.enc_layers * (self.m.cfg.conv_kernel - 1) + 2
+        w0 = max(0, min(self.emitted - ctx, self.emo_done - emo_ctx))
+        w1 = feat_avail
+        with self.m.lock, torch.no_grad():
+            xt = torch.from_numpy(self._features(w0, w1).astype(np.float32))[None]
+            mask = torch.ones(1, w1 - w0)
+            content = self.m.net.encode_content(xt, mask)
+            if self.emotion == AUTO and w1 > self.emo_done:
+                ef = self.m.net.emotion_frames(xt, mask, content)[0, self.emo_done - w0:]
+                s = ef.sum(0)
+                self.emo_sum = s if self.emo_sum is None else self.emo_sum + s
+                self.emo_count += ef.shape[0]
+                self.emo_done = w1
+                z = (self.emo_sum / max(self.emo_count, 1))[None]
+                self.probabilities = torch.softmax(self.m.net.classify(z), -1)[0].numpy()
+            elif self.emotion == AUTO:
+                z = (self.emo_sum / max(self.emo_count, 1))[None]
+            else:
+                self.emo_done = w1
+                z = self.m._z(self.emotion, None)
+            if ready > self.emitted:
+                y = self.m._decode_window(content, z, self.intensity, self.style)
+                out = y[self.emitted - w0:ready - w0].numpy().astype(np.float32)
+            else:
+                out = np.zeros((0, NUM_BLENDSHAPES), np.float32)
+        self.emitted = max(self.emitted, ready)
+        self._trim()
+        return out
+
+    def _trim(self) -> None:
+        """Forget audio and mel frames no future window needs."""
+        emo_ctx = self.m.cfg.enc_layers * (self.m.cfg.conv_kernel - 1) + 2
+        keep_from_frame = max(0, min(self.emitted - self.enc_past - self.m.dec_past - 8,
+                                     self.emo_done - emo_ctx - 6))
+        keep_mel = max(0, int(F.stack_indices(np.array([keep_from_frame]))[0, 0]))
+        if keep_mel > self.mel_first:
+            self.mel = self.mel[keep_mel - self.mel_first:]
+            self.mel_first = keep_mel
+        keep_sample = max(0, self.n_mel * F.HOP - F.WIN)  # next mel window starts after this
+        if keep_sample > self.pcm_first:
+            self.pcm = self.pcm[keep_sample - self.pcm_first:]
+            self.pcm_first = keep_sample

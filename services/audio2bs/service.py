@@ -1,0 +1,141 @@
+"""The audio2bs service: speech/utterance and speech/pcm in, face/blendshapes out.
+
+An utterance is decoded whole and its frames published at once on the utterance timeline
+(frame k due at t0 + k/30 s; actuation queues them). A stream (PcmChunk with a stream id) is decoded
+chunk by chunk with bounded look-ahead and its frames published as they become final, marked live.
+The model is passed in (`Audio2BS`), loaded and warmed up before the service declares itself alive.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.audio2bs.config import Audio2BSConfig
+from services.audio2bs.features import AudioError
+from services.audio2bs.runtime import Audio2BS, Stream
+from shared.messages import BlendshapeFrame, PcmChunk, Utterance
+from shared.service import Service
+from shared.wire import now_ns
+
+log = logging.getLogger("morpheus.audio2bs")
+
+
+@dataclass
+class _StreamState:
+    stream: Stream
+    next_seq: int
+    t0_ns: int
+    last_seen: float
+    sent: int = 0
+
+
+class Audio2BSService(Service):
+    name = "audio2bs"
+
+    def __init__(self, *, model: Audio2BS, config: Audio2BSConfig, **kw):
+        super().__init__(config=config, **kw)
+        self.model = model
+        self.streams: dict[str, _StreamState] = {}
+        self._streams_lock = threading.Lock()
+
+    def setup(self) -> None:
+        self.out = self.publisher(self.keys.blendshapes, BlendshapeFrame)
+        self.subscribe(self.keys.utterance, Utterance, self.on_utterance, queue_size=16)
+        self.subscribe(self.keys.pcm, PcmChunk, self.on_pcm, queue_size=1024)
+
+    def extra_status(self) -> dict:
+        with self._streams_lock:
+            return {"open_streams": len(self.streams)}
+
+    # -- utterances ------------------------------------------------------------------------
+    def on_utterance(self, msg: Utterance, meta) -> None:
+        t = time.monotonic()
+        try:
+            r = self.model.utterance(msg.pcm, msg.sample_rate, emotion=msg.emotion,
+                                     intensity=msg.intensity, style=msg.style)
+        except AudioError as e:
+            self.counters.inc("bad_audio", self.keys.utterance)
+            log.warning("utterance %s: %s", msg.utterance_id, e)
+            return
+        for w in r.warnings:
+            log.warning("utterance %s: %s", msg.utterance_id, w)
+        t0 = msg.t0_ns or now_ns() + int(self.config.start_delay_s * 1e9)
+        n = len(r.frames)
+        for k, coeffs in enumerate(r.frames):
+            self.out.put(BlendshapeFrame(msg.utterance_id, k, coeffs.astype(np.float32), t0_ns=t0,
+                                         emotion=r.emotion, final=k == n - 1))
+        log.info("utterance %s: %d frames (%s) in %.0f ms", msg.utterance_id, n, r.emotion,
+                 1000 * (time.monotonic() - t))
+
+    # -- streams ---------------------------------------------------------------------------
+    def on_pcm(self, msg: PcmChunk, meta) -> None:
+        with self._streams_lock:
+            st = self.streams.get(msg.stream_id)
+        if st is None:
+            if msg.seq != 0:
+                log.warning("stream %s: first chunk seen has seq %d; starting from it",
+                            msg.stream_id, msg.seq)
+            emotion = msg.emotion or self.config.default_emotion
+            st = _StreamState(self.model.stream(emotion, msg.intensity, msg.style,
+                                                msg.sample_rate),
+                              msg.seq, msg.t0_ns or now_ns(), time.monotonic())
+            with self._streams_lock:
+                self.streams[msg.stream_id] = st
+        if msg.seq != st.next_seq:
+            self.counters.inc("pcm_gaps", self.keys.pcm)
+            log.warning("stream %s: expected chunk %d, got %d (lost or reordered); continuing",
+                        msg.stream_id, st.next_seq, msg.seq)
+        st.next_seq = msg.seq + 1
+        st.last_seen = time.monotonic()
+        try:
+            frames = st.stream.push(msg.pcm) if len(msg.pcm) else np.zeros((0, 33), np.float32)
+            tail = st.stream.finish() if msg.final else None
+        except AudioError as e:
+            self.counters.inc("bad_audio", self.keys.pcm)
+            log.warning("stream %s: %s; closing it", msg.stream_id, e)
+            tail = st.stream.finish()
+            frames = np.zeros((0, 33), np.float32)
+            msg.final = True
+        self._publish(msg.stream_id, st, frames, tail)
+
+    def _publish(self, sid: str, st: _StreamState, frames: np.ndarray, tail) -> None:
+        rows = frames if tail is None else np.concatenate([frames, tail])
+        final = tail is not None
+        emotion = st.stream.recognised
+        for i, coeffs in enumerate(rows):
+            self.out.put(BlendshapeFrame(sid, st.sent, coeffs.astype(np.float32), t0_ns=st.t0_ns,
+                                         emotion=emotion, live=True,
+                                         final=final and i == len(rows) - 1))
+            st.sent += 1
+        if final:
+            with self._streams_lock:
+                self.streams.pop(sid, None)
+            log.info("stream %s: ended after %d frames", sid, st.sent)
+
+    def loop(self) -> None:
+        """Close streams that went quiet (their sender died without a final chunk)."""
+        while not self.stop_event.wait(0.5):
+            now = time.monotonic()
+            with self._streams_lock:
+                stale = [(k, s) for k, s in self.streams.items()
+                         if now - s.last_seen > self.config.stream_timeout_s]
+            for sid, st in stale:
+                log.warning("stream %s: no chunk for %.1f s; closing it", sid,
+                            self.config.stream_timeout_s)
+                self._publish(sid, st, np.zeros((0, 33), np.float32), st.stream.finish())
+
+
+def build_service(spec, zenoh, cfg: Audio2BSConfig) -> Audio2BSService:
+    """Load and warm up the model, then make the service (used by the CLI and __main__)."""
+    model = Audio2BS.load(cfg.checkpoint, max_seconds=cfg.max_seconds,
+                          block_frames=cfg.block_frames, threads=cfg.threads)
+    warm = (np.sin(np.arange(16000) * 0.05) * 3000).astype(np.int16)  # librosa/numba JIT
+    model.utterance(warm, 16000)
+    s = model.stream()
+    s.push(warm)
+    s.finish()
+    return Audio2BSService(robot_id=spec.robot_id, zenoh=zenoh, config=cfg, model=model)

@@ -1,0 +1,102 @@
+"""`morpheus train audio2bs` and `morpheus eval audio2bs`.
+
+    morpheus train audio2bs                      # corpus (if missing) + the full model -> models/
+    morpheus train audio2bs --ablation all       # the full model and both ablations
+    morpheus train audio2bs --resume             # continue runs/audio2bs/<name>/last.pt
+    morpheus eval audio2bs                       # held-out LVE/EVE, ablations, baseline (JSON)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_CORPUS = REPO / "runs" / "audio2bs" / "corpus"
+DEFAULT_RUNS = REPO / "runs" / "audio2bs"
+MODELS = REPO / "models" / "audio2bs"
+CHECKPOINTS = {"none": MODELS / "audio2bs.pt", "no_dtw": MODELS / "audio2bs_no_dtw.pt",
+               "one_encoder": MODELS / "audio2bs_one_encoder.pt"}
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--corpus", type=Path, default=DEFAULT_CORPUS,
+                   help="corpus folder (built there first if it has no train.npz)")
+    p.add_argument("--runs", type=Path, default=DEFAULT_RUNS, help="run folders (checkpoints)")
+    p.add_argument("--ablation", default="none", choices=("none", "no_dtw", "one_encoder", "all"))
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
+    p.add_argument("--out", type=Path, default=None,
+                   help="where the final checkpoint goes (default: models/audio2bs/)")
+    p.add_argument("--corpus-only", action="store_true", help="build the corpus and stop")
+    p.add_argument("--rebuild-corpus", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True) -> dict[str, Path]:
+    from services.audio2bs.corpus import CorpusConfig, build_corpus
+
+    paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
+    if rebuild or not all(p.exists() for p in paths.values()):
+        return build_corpus(folder, CorpusConfig(), progress=progress)
+    return paths
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from services.audio2bs.corpus import load_split
+    from services.audio2bs.train import TrainConfig, train
+
+    paths = ensure_corpus(args.corpus, args.rebuild_corpus, not args.no_progress)
+    if args.corpus_only:
+        print(json.dumps({k: str(v) for k, v in paths.items()}))
+        return 0
+    tr, te = load_split(paths["train"]), load_split(paths["test"])
+    ablations = ("none", "no_dtw", "one_encoder") if args.ablation == "all" else (args.ablation,)
+    results = {}
+    for ab in ablations:
+        kw = {"ablation": ab, "seed": args.seed, "threads": args.threads}
+        if args.steps:
+            kw["steps"] = args.steps
+        cfg = TrainConfig(**kw)
+        out = args.out if (args.out and len(ablations) == 1) else CHECKPOINTS[ab]
+        name = "full" if ab == "none" else ab
+        r = train(tr, te, cfg, args.runs / name, resume=args.resume,
+                  progress=not args.no_progress, out=out)
+        last = r["history"][-1] if r["history"] else {}
+        results[name] = {"checkpoint": r["checkpoint"], "steps": r["step"],
+                         "parameters": r["parameters"], "val": last.get("val", {})}
+    print(json.dumps(results))
+    return 0
+
+
+def add_eval_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--corpus", type=Path, default=DEFAULT_CORPUS,
+                   help="corpus folder with test.npz (built if missing)")
+    p.add_argument("--checkpoint", type=Path, default=CHECKPOINTS["none"])
+    p.add_argument("--no-dtw", type=Path, default=CHECKPOINTS["no_dtw"])
+    p.add_argument("--one-encoder", type=Path, default=CHECKPOINTS["one_encoder"])
+    p.add_argument("--limit", type=int, default=0, help="evaluate only the first N utterances")
+    p.add_argument("--report", type=Path, default=DEFAULT_RUNS / "eval.json",
+                   help="full report (per emotion, confusion matrix) as JSON")
+    p.add_argument("--threads", type=int, default=1)
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from services.audio2bs.evaluate import evaluate_all
+
+    report = evaluate_all(args.corpus, args.checkpoint, args.no_dtw, args.one_encoder,
+                          limit=args.limit, threads=args.threads)
+    args.report.parent.mkdir(parents=True, exist_ok=True)
+    args.report.write_text(json.dumps(report, indent=1))
+    for line in report["lines"]:
+        print(line)
+    print(json.dumps(report["summary"]))
+    return 0
+
+
+TRAIN = {"audio2bs": ("train audio2bs (emotional speech -> 33 blendshapes) on the synthesized "
+                      "corpus", add_train_arguments, run_train)}
+EVAL = {"audio2bs": ("held-out LVE/EVE per emotion, ablations, baseline, emotion confusion",
+                     add_eval_arguments, run_eval)}

@@ -1,0 +1,82 @@
+"""Features, alignment and the network's bounded receptive field (what streaming relies on)."""
+import numpy as np
+import pytest
+import torch
+
+from services.audio2bs import features as F
+from services.audio2bs.model import Audio2BSNet, ModelConfig
+from services.audio2bs.train import dtw_path, linear_path, warp
+
+
+def test_chunked_mel_equals_whole_clip_mel():
+    x = np.random.default_rng(0).normal(0, 0.1, 16000).astype(np.float32)
+    whole = F.logmel(x)
+    got = np.concatenate([F.mel_frames(x, j, 7) for j in range(0, 70, 7)])
+    np.testing.assert_allclose(got, whole[:70], atol=1e-5)
+    # a buffer that no longer holds the first 4321 samples gives the same frames
+    np.testing.assert_allclose(F.mel_frames_from(x[4321:], 4321, 40, 10), whole[40:50], atol=1e-5)
+
+
+def test_frame_count_follows_the_30fps_timeline():
+    assert F.num_frames(16000) == 30
+    assert F.num_frames(16001) == 31
+    assert F.clip_features(np.zeros(16000 * 2, np.float32)).shape == (60, F.FEAT_DIM)
+
+
+def test_bad_audio_is_refused_with_what_to_do():
+    with pytest.raises(F.AudioError, match="empty"):
+        F.check_audio(np.zeros(0, np.float32), 16000, 60)
+    with pytest.raises(F.AudioError, match="limit"):
+        F.check_audio(np.zeros(16000 * 61, np.float32), 16000, 60)
+    assert "silent" in F.check_audio(np.zeros(16000, np.float32), 16000, 60)[0]
+    loud = np.clip(np.sin(np.arange(16000) * 0.1) * 4, -1, 1).astype(np.float32)
+    assert "clipped" in F.check_audio(loud, 16000, 60)[0]
+    with pytest.raises(F.AudioError, match="NaN"):
+        F.to_float(np.array([0.0, np.nan], np.float32))
+    with pytest.raises(F.AudioError):
+        F.resample(np.zeros(100, np.float32), 100)
+
+
+def test_dtw_recovers_a_known_time_warp():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(40, 6))
+    idx = np.repeat(np.arange(40), np.where(np.arange(40) < 20, 3, 1))  # b: first half slowed 3x
+    b = a[idx] + rng.normal(0, 0.01, (len(idx), 6))
+    path = dtw_path(a, b)
+    assert path[0].tolist() == [0, 0] and path[-1].tolist() == [39, len(idx) - 1]
+    back = warp(idx[:, None].astype(np.float64), path, 40)[:, 0]
+    np.testing.assert_allclose(back, np.arange(40), atol=0.01)
+    lin = warp(idx[:, None].astype(np.float64), linear_path(40, len(idx)), 40)[:, 0]
+    assert np.abs(lin - np.arange(40)).max() > 5.0  # a uniform stretch gets it wrong
+
+
+def test_output_depends_only_on_the_bounded_window():
+    torch.manual_seed(0)
+    cfg = ModelConfig()
+    net = Audio2BSNet(cfg).eval()
+    x = torch.randn(1, 120, cfg.feat_dim)
+    mask = torch.ones(1, 120)
+    z = torch.randn(1, cfg.d_emotion)
+    args = (torch.ones(1), torch.zeros(1, dtype=torch.long))
+    t = 60
+    with torch.no_grad():
+        base = net.decode(net.encode_content(x, mask), mask, z, *args)
+        late = x.clone()
+        late[:, t + cfg.receptive_future + 1:] += 5.0
+        early = x.clone()
+        early[:, : t - cfg.receptive_past] += 5.0
+        near = x.clone()
+        near[:, t + cfg.receptive_future] += 5.0
+        for changed, same in ((late, True), (early, True), (near, False)):
+            y = net.decode(net.encode_content(changed, mask), mask, z, *args)
+            assert torch.equal(y[0, t], base[0, t]) == same
+    assert cfg.receptive_future / 30 + F.LOOKAHEAD_SAMPLES / 16000 < 0.2  # issue: <= 200 ms
+
+
+def test_outputs_are_33_coefficients_in_unit_range():
+    net = Audio2BSNet(ModelConfig()).eval()
+    with torch.no_grad():
+        y, logits = net(torch.randn(2, 50, F.FEAT_DIM), torch.ones(2, 50), torch.ones(2),
+                        torch.zeros(2, dtype=torch.long), torch.tensor([-1, 3]))
+    assert y.shape == (2, 50, 33) and logits.shape == (2, 7)
+    assert float(y.min()) >= 0 and float(y.max()) <= 1
