@@ -55,6 +55,8 @@ def add_arguments(p) -> None:
     p.add_argument("--flood-hz", type=float, default=200.0, help="live motor frames per second")
     p.add_argument("--robot", default=None, help="robot spec TOML (default: the 33-motor head)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--realtime-priority", type=int, default=0,
+                   help="run the loop thread SCHED_FIFO at this priority (0: normal)")
 
 
 def run(args) -> int:
@@ -86,6 +88,8 @@ def run(args) -> int:
         cmd = ["-m", "services.actuation", "--log-level", "WARNING", "--set", f"ports={ports}"]
         if args.robot:
             cmd += ["--robot", args.robot]
+        if args.realtime_priority:
+            cmd += ["--set", f"realtime_priority={args.realtime_priority}"]
         # A fresh interpreter (Zenoh sessions do not survive fork), like any deployed service.
         proc = subprocess.Popen([sys.executable, *cmd], env={**os.environ,
                                 "MORPHEUS_ZENOH_CONNECT": endpoint, "PYTHONUNBUFFERED": "1"},

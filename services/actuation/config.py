@@ -33,6 +33,9 @@ def _ids(table: dict, what: str) -> dict[int, float]:
 class ActuationConfig:
     # The paper drives its servos at 50 Hz; hobby servos take a new pulse every 20 ms.
     rate_hz: float = 50.0
+    # SCHED_FIFO priority (1..99) for the loop thread, 0 = normal scheduling. On a busy host this
+    # keeps the tick on time; it needs CAP_SYS_NICE or an rtprio limit (`ulimit -r`).
+    realtime_priority: int = 0
     # Per-board serial port overrides, e.g. the twin's pseudo-terminals: a TOML table or
     # "maestro24=/tmp/x,maestro12=/tmp/y". Swapping twin for robot is this setting only.
     ports: dict[str, str] | str = field(default_factory=dict)
@@ -115,6 +118,8 @@ class ActuationConfig:
         object.__setattr__(self, "ports", parse_ports(self.ports))
         if not 1.0 <= self.rate_hz <= 500.0:
             raise ValueError(f"rate_hz={self.rate_hz}: use 1..500 (hobby servos take 50)")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError(f"realtime_priority={self.realtime_priority}: use 0 (off) or 1..99")
         if not 0.05 <= self.max_link_share <= 1.0:
             raise ValueError(f"max_link_share={self.max_link_share}: use 0.05..1.0")
         for name in ("servo_lag_s", "start_lead_s", "soft_margin_raw", "startup_hold_s"):

@@ -44,7 +44,7 @@ class ActuationCore:
         speeds = {m.id: cfg.max_speed_raw_s for m in spec.motors}
         speeds.update({k: v for k, v in cfg.speed_limit_ids().items() if k in self.known})
         self.limiter = Limiter(self.start_raw, np.array([speeds[i] for i in self.ids]),
-                               cfg.max_accel_raw_s2)
+                               cfg.max_accel_raw_s2, self.lo, self.hi)
         self.life = Life(spec, cfg, speeds)
         self.tongue = np.array([m.role is Role.TONGUE for m in spec.motors])
         self.timeline = Timeline(cfg.max_utterances, cfg.max_queue_frames)

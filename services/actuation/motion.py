@@ -144,11 +144,15 @@ class Timeline:
 
 
 class Limiter:
-    """Per-motor speed and acceleration limits in raw units, with braking so it never overshoots.
+    """Per-motor speed and acceleration limits in raw units, braking in time to stop at the
+    target (a target moved inside the stopping distance is overshot and returned to, within the
+    limits); `lo`/`hi` are hard walls.
 
     `step(target, dt, speed)` moves `pos` toward `target`; the state is what was actually sent."""
 
-    def __init__(self, start_raw: np.ndarray, max_speed: np.ndarray, max_accel: float):
+    def __init__(self, start_raw: np.ndarray, max_speed: np.ndarray, max_accel: float,
+                 lo: np.ndarray | None = None, hi: np.ndarray | None = None):
+        self.lo, self.hi = lo, hi
         self.pos = np.asarray(start_raw, dtype=np.float64).copy()
         self.vel = np.zeros_like(self.pos)
         self.max_speed = np.asarray(max_speed, dtype=np.float64)
@@ -164,6 +168,8 @@ class Limiter:
     def step(self, target: np.ndarray, dt: float, speed: np.ndarray | None = None) -> np.ndarray:
         vmax = self.max_speed if speed is None else np.minimum(self.max_speed, speed)
         a = self.max_accel
+        if self.lo is not None:  # plan to stop at the wall, not to hit it
+            target = np.clip(target, self.lo, self.hi)
         d = target - self.pos
         # The fastest speed from which discrete steps of a*dt deceleration still stop at the
         # target (v^2/2a + v*dt/2 <= |d|), planned with 80% of `a` so the last, clamped step
@@ -173,10 +179,10 @@ class Limiter:
         want = np.sign(d) * np.minimum(np.minimum(vmax, v_stop), np.abs(d) / dt)
         v = np.clip(want, self.vel - a * dt, self.vel + a * dt)
         new = self.pos + v * dt
-        # Never step past the target (discrete braking can overshoot by a fraction of a step).
-        past = (np.sign(target - new) * np.sign(d) <= 0) & (d != 0)
-        new = np.where(past, target, new)
-        v = np.where(past, 0.0, v)
+        if self.lo is not None:  # the soft limits are a wall, whatever the dynamics say
+            hit = (new < self.lo) | (new > self.hi)
+            new = np.clip(new, self.lo, self.hi)
+            v = np.where(hit, 0.0, v)
         self.pos, self.vel = new, v
         return self.pos.copy()
 

@@ -9,6 +9,7 @@ boards.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import threading
 import time
@@ -40,6 +41,13 @@ def board_channels(spec: RobotSpec) -> dict[str, list[tuple[int, int]]]:
 
 def check_boards(spec: RobotSpec, cfg: ActuationConfig) -> dict[str, int]:
     """The bandwidth check for every board: worst-case bytes per frame, or BandwidthError."""
+    by_port: dict[str, list[str]] = {}
+    for b in spec.boards:
+        by_port.setdefault(b.port, []).append(b.name)
+    shared = {port: names for port, names in by_port.items() if len(names) > 1}
+    if shared:
+        raise ValueError(f"boards {shared} share a serial port; actuation opens one port per "
+                         f"board: give each its own port (--set ports=<board>=<port>,...)")
     return {b.name: check_bandwidth(b, [ch for _, ch in board_channels(spec)[b.name]],
                                     cfg.rate_hz, cfg.max_link_share) for b in spec.boards}
 
@@ -104,6 +112,21 @@ class ActuationService(Service):
             self.core.on_estop(msg)
 
     # -- the loop -----------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.cfg.realtime_priority:
+            # Set before the session and the workers exist, so every thread of this process
+            # inherits it: a loop thread at real-time priority alone would still wait for the GIL
+            # held by a worker that the host has preempted (priority inversion).
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO,
+                                      os.sched_param(self.cfg.realtime_priority))
+                log.info("actuation runs SCHED_FIFO at priority %d", self.cfg.realtime_priority)
+            except (OSError, AttributeError) as e:
+                log.warning("cannot use SCHED_FIFO priority %d (%s): running at normal priority; "
+                            "grant CAP_SYS_NICE or raise `ulimit -r`, or set "
+                            "realtime_priority=0", self.cfg.realtime_priority, e)
+        super().run()
+
     def loop(self) -> None:
         # Python hands the GIL over every 5 ms by default; a subscription thread decoding a frame
         # flood could then hold the tick back by that much. 0.5 ms keeps the tick on time.

@@ -45,9 +45,12 @@ class Ticker:
                 break
             if left > self.spin_s:
                 self.sleep(left - self.spin_s)
+        start = self.clock()
+        if start - due >= self.period:  # woke so late that this tick ran in the next one's slot
+            self.missed += 1
         self.n += 1
         self.ticks += 1
-        self.starts.append(self.clock())
+        self.starts.append(start)
         return due
 
     def jitter_ms(self) -> dict:
