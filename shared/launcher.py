@@ -70,10 +70,12 @@ class Launcher:
         self.start_router = start_router
         self.echo = echo if echo is not None else (lambda line: print(line, flush=True))
         self.running: list[_Running] = []
+        self._spec_of: dict[str, ProcessSpec] = {}
         self.session = None
 
     # -- processes -----------------------------------------------------------------------------
     def _spawn(self, spec: ProcessSpec) -> _Running:
+        self._spec_of[spec.name] = spec
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "MORPHEUS_ZENOH_CONNECT": self.endpoint,
                **spec.env}
         proc = subprocess.Popen([sys.executable, *spec.argv], env=env, stdout=subprocess.PIPE,
@@ -112,6 +114,34 @@ class Launcher:
         raise LaunchError(f"{run.spec.name} did not declare {key} within "
                           f"{run.spec.ready_timeout:.0f} s; its last lines:\n" + "\n".join(run.tail))
 
+    def _find(self, name: str) -> _Running:
+        for run in self.running:
+            if run.spec.name == name:
+                return run
+        raise LaunchError(f"no process named {name!r} was started")
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> int:
+        """Stop one process abruptly (fault drills); returns its exit code."""
+        run = self._find(name)
+        if run.proc.poll() is None:
+            run.proc.send_signal(sig)
+        code = run.proc.wait(timeout=10)
+        run.reader.join(timeout=1)
+        self.running.remove(run)
+        return code
+
+    def restart(self, name: str) -> None:
+        """Start again a process that was started before (after `kill`, say)."""
+        spec = self._spec_of.get(name)
+        if spec is None:
+            raise LaunchError(f"no process named {name!r} was started")
+        if any(r.spec.name == name for r in self.running):
+            self.kill(name, signal.SIGTERM)
+        if name == "router":
+            self._start_router()
+        else:
+            self.start(spec)
+
     def check(self) -> None:
         """Raise if any process has died."""
         for run in self.running:
@@ -120,16 +150,25 @@ class Launcher:
                                   f"last lines:\n" + "\n".join(run.tail))
 
     # -- lifecycle -----------------------------------------------------------------------------
+    def _start_router(self) -> None:
+        router = self._spawn(ProcessSpec("router", ["-m", "morpheus", "router", "--listen",
+                                                    self.endpoint], alive=False))
+        # A restarted router goes back to the front, so it is stopped last.
+        self.running.insert(0, self.running.pop())
+        deadline = time.monotonic() + 20
+        while not any("router ready" in line for line in router.tail):
+            if router.proc.poll() is not None or time.monotonic() > deadline:
+                raise LaunchError("the router did not start (is the port in use?):\n"
+                                  + "\n".join(router.tail))
+            time.sleep(0.05)
+
     def __enter__(self) -> "Launcher":
         if self.start_router:
-            router = self._spawn(ProcessSpec("router", ["-m", "morpheus", "router", "--listen",
-                                                        self.endpoint], alive=False))
-            deadline = time.monotonic() + 20
-            while not any("router ready" in line for line in router.tail):
-                if router.proc.poll() is not None or time.monotonic() > deadline:
-                    self.stop_all()
-                    raise LaunchError("the router did not start:\n" + "\n".join(router.tail))
-                time.sleep(0.05)
+            try:
+                self._start_router()
+            except LaunchError:
+                self.stop_all()
+                raise
         self.session = open_session(ZenohConfig.client(self.endpoint))
         return self
 

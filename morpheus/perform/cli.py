@@ -58,11 +58,12 @@ def speech_for(args):
     if args.wav:
         pcm, sr = load_wav(args.wav)
         return Speech(pcm, sr, "")
-    from services.audio2bs.tts import speak
+    from services.audio2bs.say_cli import synthesize_utterance
 
-    pcm, sr = speak(args.text, emotion="neutral" if args.emotion == "auto" else args.emotion,
-                    intensity=args.intensity, voice=args.voice)
-    return Speech(pcm, sr, args.text)
+    # With --emotion auto the speech is spoken neutrally and audio2bs must hear the emotion.
+    prosody_emotion = "neutral" if args.emotion == "auto" else args.emotion
+    pcm, _ = synthesize_utterance(args.text, prosody_emotion, args.intensity, args.voice)
+    return Speech(pcm, 16000, args.text)
 
 
 def mm_per_px_from_models() -> float | None:
