@@ -37,12 +37,15 @@ class ActuationCore:
         self.spec, self.cfg = spec, cfg
         self.ids = spec.motor_ids
         self.index = {mid: i for i, mid in enumerate(self.ids)}
-        self.known = set(self.ids)
+        self.known = np.array(self.ids)
         self.start_norm = spec.start_norm()
         self.start_raw = np.array([m.start for m in spec.motors], dtype=np.float64)
         self.lo, self.hi = soft_limits(spec, cfg.soft_margin_raw)
+        # Motor.denormalize, vectorized for the 50 Hz path (spec.to_raw looks motors up one by one).
+        self.lower = np.array([m.lower for m in spec.motors], dtype=np.float64)
+        self.span = np.array([m.upper - m.lower for m in spec.motors], dtype=np.float64)
         speeds = {m.id: cfg.max_speed_raw_s for m in spec.motors}
-        speeds.update({k: v for k, v in cfg.speed_limit_ids().items() if k in self.known})
+        speeds.update({k: v for k, v in cfg.speed_limit_ids().items() if k in self.index})
         self.limiter = Limiter(self.start_raw, np.array([speeds[i] for i in self.ids]),
                                cfg.max_accel_raw_s2, self.lo, self.hi)
         self.life = Life(spec, cfg, speeds)
@@ -131,7 +134,7 @@ class ActuationCore:
         for mid, v in self.held.items():
             norm[self.index[mid]] = v
         norm[self.tongue] = self.start_norm[self.tongue]  # unused by the pipeline: held at start
-        target = np.clip(self.spec.to_raw(self.ids, norm), self.lo, self.hi)
+        target = np.clip(self.lower + np.clip(norm, 0.0, 1.0) * self.span, self.lo, self.hi)
         if fresh:
             raw = self.limiter.step(target, self.dt)
             mode = "running"

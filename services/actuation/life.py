@@ -96,7 +96,7 @@ class Life:
 
         def put(mid: int | None, offset: float) -> None:
             if mid is not None:
-                out[mid] = float(np.clip(self.start[mid] + offset, 0.0, 1.0))
+                out[mid] = min(1.0, max(0.0, self.start[mid] + float(offset)))
 
         put(self.gx, self.look[0])
         put(self.gy, self.look[1])

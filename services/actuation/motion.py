@@ -14,13 +14,11 @@ from shared.robot_spec import RobotSpec
 
 NS = 1_000_000_000
 
-# Why a frame was refused (the counters' names).
-REJECT_REASONS = ("wrong_length", "nan", "out_of_range", "unknown_motor", "stale", "queue_full")
 
-
-def check_frame(frame: MotorFrame, known_ids: set[int], now_ns: int, play_ns: int,
+def check_frame(frame: MotorFrame, known_ids: np.ndarray, now_ns: int, play_ns: int,
                 due_ns: int | None, stale_s: float, live_stale_s: float) -> str | None:
-    """The reason to reject a frame, or None if it is good.
+    """The reason to reject a frame (wrong_length, nan, out_of_range, unknown_motor, stale), or
+    None if it is good.
 
     `due_ns` is when a queued frame is due on its timeline (None for live frames and for the
     first frame of an utterance that has no t0 yet)."""
@@ -32,7 +30,7 @@ def check_frame(frame: MotorFrame, known_ids: set[int], now_ns: int, play_ns: in
         return "nan"
     if np.any(targets < 0.0) or np.any(targets > 1.0):
         return "out_of_range"
-    if not set(int(i) for i in ids) <= known_ids:
+    if not np.all(np.isin(ids, known_ids)):
         return "unknown_motor"
     if frame.live:
         if now_ns - frame.stamp_ns > live_stale_s * NS:

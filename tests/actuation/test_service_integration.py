@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from shared.keys import Keys
-from shared.messages import Estop, MotorFrame, ServoState
+from shared.messages import Estop, FacePosition, MotorFrame, ServoState
 from shared.robot_spec import load_spec
 from shared.service import query_status
 from shared.wire import now_ns
@@ -221,6 +221,23 @@ def test_pulling_a_board_mid_run_and_restoring_it_resumes_from_the_start_pose(ri
     assert np.all(np.abs(got - expected_raw(target)) <= 2.0)
     status = query_status(session, K, "actuation")["actuation"]["boards"]["maestro12"]
     assert status["losses"] == 1 and status["connects"] == 2
+
+
+def test_the_eyes_and_neck_turn_toward_a_tracked_face(rig):
+    session, head, states, _ = rig
+    gaze, neck = SPEC.motor(24), SPEC.motor(31)
+    deadline = time.monotonic() + 6.0
+    while time.monotonic() < deadline:
+        session.put(K.face, FacePosition(True, cx=0.9, cy=0.5, size=0.2).encode())
+        time.sleep(0.05)
+        pos = head.motor_positions_raw()
+        # gaze_gain_x 0.8 * offset 0.4 = +0.32 normalized, within the micro-saccades' 0.03
+        want = gaze.denormalize(gaze.start_norm + 0.32)
+        if abs(pos[IDX[24]] - want) < 0.05 * abs(gaze.upper - gaze.lower) and \
+                abs(pos[IDX[31]] - neck.start) > 20:
+            break
+    assert abs(pos[IDX[24]] - want) < 0.05 * abs(gaze.upper - gaze.lower)
+    assert (pos[IDX[31]] - neck.start) * (neck.upper - neck.lower) > 0  # turned the same way
 
 
 def test_the_bandwidth_check_refuses_an_impossible_board(tmp_path):
