@@ -34,7 +34,7 @@ def _when(ns: int) -> str:
 
 def _print_info(d: dict) -> None:
     state = "finished" if d["finished"] else (
-        f"NOT finished (recovered up to the torn tail: {d['recovery_stopped_at'] or 'end'})")
+        f"NOT finished; read up to where it stops: {d['recovery_stopped_at'] or 'end'}")
     print(f"file      {d['path']} ({d['size_bytes'] / 1e6:.3f} MB, {d['chunks']} chunks, {state})")
     print(f"messages  {d['messages']} in {d['duration_s']:.3f} s "
           f"({_when(d['start_ns'])} .. {_when(d['end_ns'])})")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -100,6 +100,9 @@ def recover(path: str | Path) -> _Recovered:
                 else:
                     inner = [record]
             except StopIteration:
+                break
+            except EndOfFile:
+                out.truncated, out.error = True, "file ends without a footer (recorder killed?)"
                 break
             except (McapError, struct.error, EOFError, zstandard.ZstdError, ValueError) as e:
                 out.truncated, out.error = True, f"{type(e).__name__}: {e}"
