@@ -36,6 +36,9 @@ def add_arguments(p) -> None:
                    help="endpoint of a running deployment; start nothing locally")
     p.add_argument("--lead", type=float, default=1.5,
                    help="seconds between sending the utterance and its playback start")
+    p.add_argument("--live", action="store_true",
+                   help="stream the speech as PCM chunks in real time (as from a microphone): "
+                        "the head moves while the speech is still arriving")
     p.add_argument("--no-video", action="store_true", help="skip performance.mp4")
     p.add_argument("--quiet", action="store_true", help="do not stream the services' logs")
 
@@ -103,8 +106,12 @@ def run(args) -> int:
             bar.set_postfix_str("playing" if playing else "waiting for the first frame")
             bar.refresh()
 
-        result = performer.perform(speech, args.emotion, args.intensity, args.style,
-                                   lead_s=args.lead, progress=progress)
+        if args.live:
+            result = performer.perform_live(speech, args.emotion, args.intensity, args.style,
+                                            progress=progress)
+        else:
+            result = performer.perform(speech, args.emotion, args.intensity, args.style,
+                                       lead_s=args.lead, progress=progress)
         bar.close()
     if args.connect:
         print("joined a running deployment: its recorder holds the session; not post-processing")

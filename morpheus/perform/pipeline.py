@@ -17,7 +17,7 @@ import numpy as np
 
 from shared.keys import Keys
 from shared.launcher import Launcher, LaunchError, free_port, service_spec
-from shared.messages import Landmarks, ServoState, Utterance
+from shared.messages import Landmarks, PcmChunk, ServoState, Utterance
 from shared.robot_spec import RobotSpec
 from shared.wire import now_ns
 from shared.zenoh_config import ZenohConfig, open_session
@@ -138,12 +138,7 @@ class Performer:
         finally:
             sub.undeclare()
 
-    def perform(self, speech: Speech, emotion: str, intensity: float = 1.0, style: int = 0,
-                lead_s: float = 1.5, tail_s: float = 1.5, progress=None) -> Run:
-        """Publish the utterance to start `lead_s` from now, wait until it has been played."""
-        utterance_id = f"perform-{uuid.uuid4().hex[:8]}"
-        ticks: list[ServoState] = []
-
+    def _watch_ticks(self, utterance_id: str, ticks: list):
         def on_state(sample):
             try:
                 st = ServoState.decode(sample.payload.to_bytes())
@@ -152,27 +147,67 @@ class Performer:
             if st.utterance_id == utterance_id:
                 ticks.append(st)
 
-        sub = self.session.declare_subscriber(self.keys.servo_state, on_state)
+        return self.session.declare_subscriber(self.keys.servo_state, on_state)
+
+    def _wait_played(self, t0: int, speech: Speech, tail_s: float, ticks: list, progress) -> None:
+        end = t0 + int((speech.duration_s + tail_s) * 1e9)
+        while now_ns() < end:
+            if self.launcher is not None:
+                try:
+                    self.launcher.check()
+                except LaunchError as e:
+                    raise StageError(f"a stage died mid-utterance: {e}") from e
+            if progress is not None:
+                progress(max(0.0, (now_ns() - t0) / 1e9), bool(ticks))
+            time.sleep(0.05)
+        if not ticks:
+            raise StageError("the head never played the utterance: no servo/state tick "
+                             "carried it. Check `morpheus status` for audio2bs, inverse and "
+                             "actuation counters (rejected frames, stale timestamps).")
+
+    def perform_live(self, speech: Speech, emotion: str, intensity: float = 1.0, style: int = 0,
+                     chunk_s: float = 0.02, tail_s: float = 1.0, progress=None) -> Run:
+        """Stream the speech as PCM chunks in real time, as a microphone would: the head moves
+        while the speech is still arriving (audio2bs streaming mode, actuation latest-wins)."""
+        stream_id = f"live-{uuid.uuid4().hex[:8]}"
+        ticks: list[ServoState] = []
+        sub = self._watch_ticks(stream_id, ticks)
+        pub = self.session.declare_publisher(self.keys.pcm)
+        n = max(1, int(round(chunk_s * speech.sample_rate)))
+        try:
+            t0 = now_ns()
+            start = time.monotonic()
+            chunks = range(0, len(speech.pcm), n)
+            for seq, i in enumerate(chunks):
+                # Pace like a microphone: chunk `seq` is complete only (seq + 1) * chunk_s in.
+                delay = start + (i + n) / speech.sample_rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                pub.put(PcmChunk(stream_id, seq, speech.sample_rate, speech.pcm[i:i + n],
+                                 final=i + n >= len(speech.pcm), emotion=emotion,
+                                 intensity=intensity, style=style, t0_ns=t0).encode())
+                if progress is not None:
+                    progress((now_ns() - t0) / 1e9, bool(ticks))
+            self._wait_played(t0, speech, tail_s, ticks, progress)
+        finally:
+            sub.undeclare()
+            pub.undeclare()
+        return Run(self.out, stream_id, t0, speech, emotion)
+
+    def perform(self, speech: Speech, emotion: str, intensity: float = 1.0, style: int = 0,
+                lead_s: float = 1.5, tail_s: float = 1.5, progress=None) -> Run:
+        """Publish the utterance to start `lead_s` from now, wait until it has been played."""
+        utterance_id = f"perform-{uuid.uuid4().hex[:8]}"
+        ticks: list[ServoState] = []
+
+        sub = self._watch_ticks(utterance_id, ticks)
         pub = self.session.declare_publisher(self.keys.utterance)
         try:
             t0 = now_ns() + int(lead_s * 1e9)
             pub.put(Utterance(utterance_id, speech.sample_rate, speech.pcm, emotion=emotion,
                               intensity=intensity, style=style, t0_ns=t0,
                               text=speech.text).encode())
-            end = t0 + int((speech.duration_s + tail_s) * 1e9)
-            while now_ns() < end:
-                if self.launcher is not None:
-                    try:
-                        self.launcher.check()
-                    except LaunchError as e:
-                        raise StageError(f"a stage died mid-utterance: {e}") from e
-                if progress is not None:
-                    progress(max(0.0, (now_ns() - t0) / 1e9), bool(ticks))
-                time.sleep(0.1)
-            if not ticks:
-                raise StageError("the head never played the utterance: no servo/state tick "
-                                 "carried it. Check `morpheus status` for audio2bs, inverse and "
-                                 "actuation counters (rejected frames, stale timestamps).")
+            self._wait_played(t0, speech, tail_s, ticks, progress)
         finally:
             sub.undeclare()
             pub.undeclare()

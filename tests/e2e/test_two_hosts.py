@@ -1,0 +1,120 @@
+"""Two hosts for real: the GPU side and the Jetson side in their own network namespaces joined by
+a veth pair, each with its own router, linked over mutual TLS with the generated deployment; a
+sentence is spoken on the GPU side and the head on the Jetson side plays it. A third namespace
+without credentials cannot connect, so it cannot move the head."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared.deploy import generate
+from shared.robot_spec import load_spec
+from tests.support import netns
+from tests.support.fabric import REPO
+
+pytestmark = pytest.mark.slow
+OK, WHY = netns.available()
+SPEC = load_spec()
+
+
+class Proc:
+    def __init__(self, name: str, cmd: list[str]):
+        self.name, self.tail = name, deque(maxlen=60)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env.pop("MORPHEUS_ZENOH_CONNECT", None)
+        self.p = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self):
+        for line in self.p.stdout:
+            self.tail.append(line.rstrip())
+
+    def wait_for(self, text: str, timeout: float = 90.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in line for line in self.tail):
+                return
+            if self.p.poll() is not None:
+                break
+            time.sleep(0.1)
+        raise AssertionError(f"{self.name}: no {text!r} within {timeout} s:\n"
+                             + "\n".join(self.tail))
+
+    def stop(self):
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+
+
+@pytest.mark.skipif(not OK, reason=f"two-host test skipped: {WHY}")
+def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_path: Path):
+    py = sys.executable
+    with netns.hosts([("gpu", "jetson"), ("stranger", "jetson")]) as hosts:
+        gpu_addr = hosts.addresses["gpu@jetson"]
+        bundle = generate(tmp_path / "secrets", SPEC.robot_id, gpu_host=gpu_addr)
+        local = ["--connect", "tcp/127.0.0.1:7447"]
+
+        def on(host, name, *args, identity=None):
+            ident = ["--zenoh-config", str(bundle.client(identity or name))]
+            return Proc(f"{host}:{name}", [*hosts.prefix(host), py, "-m", "morpheus", *args,
+                                           *ident, *local])
+
+        twin_dir = tmp_path / "ports"
+        ports = ",".join(f"{b.name}={twin_dir / b.name}" for b in SPEC.boards)
+        procs: list[Proc] = []
+        try:
+            for host in ("gpu", "jetson"):
+                r = Proc(f"{host}:router", [*hosts.prefix(host), py, "-m", "morpheus", "router",
+                                            "--zenoh-config", str(bundle.router(host))])
+                procs.append(r)
+                r.wait_for("router ready", 30)
+            mcap = tmp_path / "gpu.mcap"
+            starts = [
+                on("jetson", "twin", "twin", "--set", f"link_dir={twin_dir}", "--set", "fps=10"),
+                on("jetson", "actuation", "actuation", "--set", f"ports={ports}"),
+                on("gpu", "recorder", "record", "--output", str(mcap)),
+                on("gpu", "inverse", "inverse"),
+                on("gpu", "audio2bs", "audio2bs"),
+            ]
+            procs += starts
+            for p in starts:
+                p.wait_for("running for robot")
+            time.sleep(1.0)  # declarations cross the TLS link
+            say = on("gpu", "say", "say", "Look at the sky.", "--emotion", "happy",
+                     "--delay", "1.0", identity="operator")
+            procs.append(say)
+            assert say.p.wait(60) == 0, "\n".join(say.tail)
+            time.sleep(4.0)  # the sentence plays on the Jetson side
+
+            # The stranger: no credentials, so the Jetson's router refuses the session.
+            stranger = subprocess.run(
+                [*hosts.prefix("stranger"), py, "-c",
+                 "from shared.zenoh_config import ZenohConfig, open_session\n"
+                 f"open_session(ZenohConfig.client('tcp/{hosts.addresses['jetson@stranger']}:7447'))"],
+                cwd=REPO, capture_output=True, text=True, timeout=60)
+            assert stranger.returncode != 0 and "cannot open Zenoh session" in stranger.stderr
+        finally:
+            for p in reversed(procs):
+                p.stop()
+
+    from morpheus.perform.session import load_session
+
+    s = load_session(mcap, SPEC.robot_id)
+    played = [x.msg for x in s.servo if x.msg.utterance_id.startswith("say-")]
+    assert played, "no servo/state tick from the Jetson carried the GPU side's utterance"
+    jaw = [dict(zip(st.motor_ids.tolist(), st.raw.tolist()))[23] for st in played]
+    assert np.ptp(jaw) > 10, "the jaw did not move while the sentence played"
+    assert {m.msg.frame_index for m in s.motors}, "no motor frames crossed back for recording"
