@@ -58,19 +58,21 @@ class SelfModelTrainConfig:
     """`morpheus train selfmodel`: an L1-trained MLP per face group from a babbling dataset."""
     hidden: int = 256  # MLP width; 256 x 3 layers fits 5,000 samples without underfitting
     layers: int = 3  # hidden layers per group network
-    epochs: int = 400  # full passes; the held-out error flattens by ~300 on 5,000 samples
+    epochs: int = 120  # full passes; on the 5,000 twin samples validation error is best at ~40-80
     batch: int = 256  # mini-batch size
     lr: float = 2e-3  # Adam; the paper's 1e-5 needs far more epochs for the same error
-    weight_decay: float = 1e-5  # a little, against fitting detector noise
+    weight_decay: float = 1e-4  # against fitting detector noise (0.53 mm neutral spread here)
     holdout: float = 0.1  # fraction of samples held out for the reported error
+    val_fraction: float = 0.1  # of the rest, for choosing the epoch kept (never the held-out)
     seed: int = 0  # split and initialisation
     threads: int = 1  # torch threads; measured here: 10 ms/step on 1, 275 ms on 2 (shared cores)
 
     def __post_init__(self):
         if self.hidden < 8 or self.layers < 1 or self.epochs < 1 or self.batch < 1:
             raise ValueError("hidden >= 8, layers >= 1, epochs >= 1 and batch >= 1 are needed")
-        if not 0 < self.holdout < 0.5:
-            raise ValueError(f"holdout {self.holdout} must be in (0, 0.5), e.g. 0.1")
+        if not (0 < self.holdout < 0.5 and 0 < self.val_fraction < 0.5):
+            raise ValueError(f"holdout {self.holdout} and val_fraction {self.val_fraction} must "
+                             f"be in (0, 0.5), e.g. 0.1")
         if not self.lr > 0:
             raise ValueError("lr must be positive")
 

@@ -47,6 +47,14 @@ class InverseCore:
             net, _ = InverseNet.load(cfg.inverse, spec)
         return cls(spec, selfmodel, net, cfg)
 
+    def warm_up(self, frames: int = 3) -> None:
+        """Solve a few neutral frames with every solver this core can run, then reset."""
+        solvers = ("optimize",) if self.net is None else ("amortized", "refined", "optimize")
+        for solver in solvers:
+            for _ in range(frames):
+                self.solve(np.zeros(NUM_BLENDSHAPES, np.float32), solver)
+        self.reset()
+
     def reset(self) -> None:
         self.prev = self.u_neutral.clone()
 
@@ -67,6 +75,23 @@ class InverseCore:
                 guess = self.net(c)
             return self.descent.solve(target, guess, self.prev, self.cfg.refine_steps)
         return self.descent.solve(target, self.prev, self.prev, self.cfg.steps)
+
+    def solve_target(self, target_disp: np.ndarray, init: np.ndarray | None = None,
+                     steps: int | None = None) -> np.ndarray:
+        """Descent straight onto a landmark target ((468, 2) mm from the robot neutral), from
+        `init` (default: the warm start); for reachable-target evaluations."""
+        start = (self.prev if init is None
+                 else torch.as_tensor(init, dtype=torch.float32).view(1, -1))
+        t = torch.as_tensor(np.asarray(target_disp, np.float32)).unsqueeze(0)
+        u = self.descent.solve(t, start, start, self.cfg.steps if steps is None else steps)
+        self.prev = u
+        return u[0].numpy().astype(np.float32)
+
+    def amortized(self, coeffs: np.ndarray) -> np.ndarray:
+        """The inverse network alone, no state: (..., 33) -> (..., M)."""
+        with torch.no_grad():
+            c = torch.as_tensor(np.asarray(coeffs, np.float32).reshape(-1, NUM_BLENDSHAPES))
+            return self.net(c).numpy().reshape(np.shape(coeffs)[:-1] + (-1,))
 
     def solve_sequence(self, coeffs: np.ndarray, solver: str | None = None) -> np.ndarray:
         """(T, 33) frames in order -> (T, M), as the service would emit them."""

@@ -55,7 +55,7 @@ def plot_regions(errors: dict[str, dict[str, float]], path: Path, title: str) ->
 def plot_selfmodel_report(report: dict, out_dir: Path) -> list[Path]:
     c = report["curve"]
     return [plot_curve(c["epoch"], {"train L1 (mm)": c["train_l1"],
-                                    "held-out mean L2 (mm)": c["heldout_mm"]}, "epoch",
+                                    "validation mean L2 (mm)": c["val_mm"]}, "epoch",
                        out_dir / "loss.png", "self-model training"),
             plot_regions({"train": report["train_mm"], "held-out": report["heldout_mm"]},
                          out_dir / "regions.png", "self-model error per landmark region")]

@@ -54,6 +54,14 @@ class Retargeter:
         """Torch version for batches: (B, 33) -> (B, 468, 2)."""
         return (coeffs.clamp(0, 1) @ self._basis_t).view(-1, NUM_LANDMARKS, 2)
 
+    def fit_coeffs(self, disp_mm: np.ndarray) -> np.ndarray:
+        """The coefficients in [0, 1] whose retargeted displacement is closest (least squares) to
+        a robot displacement (468, 2): how a landmark target is put to a blendshape solver."""
+        from scipy.optimize import lsq_linear
+
+        a = self.basis.reshape(NUM_BLENDSHAPES, -1).T  # (936, 33)
+        return lsq_linear(a, np.asarray(disp_mm, np.float64).ravel(), bounds=(0.0, 1.0)).x
+
     def aligned_virtual_neutral(self, rig: VirtualFace) -> np.ndarray:
         """The virtual neutral in the robot frame (how well the two faces line up)."""
         return self.scale * rig.neutral[:, :2] @ self.rot.T + self.shift

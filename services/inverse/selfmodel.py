@@ -205,7 +205,10 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
     torch.set_num_threads(cfg.threads)
     neutral_mm = ds.neutral_px() * ds.mm_per_px  # (468, 2)
     valid = ds.valid()
-    train, held = valid.split(cfg.holdout, cfg.seed)
+    train_all, held = valid.split(cfg.holdout, cfg.seed)
+    # Model selection (the epoch kept) uses a validation split of the training part; the held-out
+    # split is evaluated once, at the end.
+    train, val = train_all.split(cfg.val_fraction, cfg.seed + 1)
     u_tr, y_tr = _tensors(train, neutral_mm)
     groups = plan_groups(spec, train, y_tr.numpy())
     model = SelfModel(spec.expression_ids, groups, cfg.hidden, cfg.layers, neutral_mm,
@@ -214,7 +217,8 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
     n = len(u_tr)
     steps_per_epoch = max(1, math.ceil(n / cfg.batch))
     total = cfg.epochs * steps_per_epoch
-    curve = {"epoch": [], "train_l1": [], "heldout_mm": []}
+    curve = {"epoch": [], "train_l1": [], "val_mm": []}
+    best = (float("inf"), -1, None)  # (val mm, epoch, state)
     gen = torch.Generator().manual_seed(cfg.seed)
     step, t0 = 0, time.perf_counter()
     bar = tqdm(range(cfg.epochs), desc="selfmodel", disable=not progress, unit="epoch")
@@ -232,15 +236,18 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
             opt.step()
             total_l1 += float(loss.detach()) * len(idx)
             step += 1
-        if epoch % max(1, cfg.epochs // 50) == 0 or epoch == cfg.epochs - 1:
-            err = evaluate(model, held)["all"]
-            curve["epoch"].append(epoch)
-            curve["train_l1"].append(total_l1 / n)
-            curve["heldout_mm"].append(err)
-            bar.set_postfix(l1=f"{total_l1 / n:.3f}", heldout_mm=f"{err:.3f}")
+        err = evaluate(model, val)["all"]
+        if err < best[0]:
+            best = (err, epoch, {k: v.clone() for k, v in model.state_dict().items()})
+        curve["epoch"].append(epoch)
+        curve["train_l1"].append(total_l1 / n)
+        curve["val_mm"].append(err)
+        bar.set_postfix(l1=f"{total_l1 / n:.3f}", val_mm=f"{err:.3f}")
+    model.load_state_dict(best[2])
     model.eval()
-    report = {"heldout_mm": evaluate(model, held), "train_mm": evaluate(model, train),
-              "n_train": len(train), "n_heldout": len(held),
+    report = {"heldout_mm": evaluate(model, held), "val_mm": best[0], "best_epoch": best[1],
+              "train_mm": evaluate(model, train),
+              "n_train": len(train), "n_val": len(val), "n_heldout": len(held),
               "n_dropped_no_face": int(len(ds) - len(valid)),
               "groups": {g: {"motors": [spec.expression_ids[c] for c in v["cols"]],
                              "n_landmarks": len(v["landmarks"])} for g, v in groups.items()},

@@ -24,13 +24,15 @@ class InverseService(Service):
         self.spec = spec
         # Models load before the session opens: alive means ready to solve.
         self.core = core or InverseCore.from_config(spec, config)
+        self.core.warm_up()  # the first solve pays torch's lazy set-up (~1 s measured): not live
         self._lock = threading.Lock()
         self._solve_ms: list[float] = []
 
     def setup(self) -> None:
         self.out = self.publisher(self.keys.motors, MotorFrame)
-        # Latest-wins for a backlog: a queue of 8 frames (~0.27 s at 30 fps) drops the oldest.
-        self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=8)
+        # Utterance frames are due ahead of time, so none may be dropped in a burst: a queue of
+        # 64 frames (~2 s at 30 fps) before the oldest is dropped.
+        self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=64)
 
     def on_frame(self, msg: BlendshapeFrame, meta: SampleMeta) -> None:
         t = time.perf_counter()

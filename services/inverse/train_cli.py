@@ -2,6 +2,7 @@
 
     morpheus train selfmodel --data data/babble/morpheus-33-5000.npz      # -> models/inverse/selfmodel.pt
     morpheus train inverse                                               # -> models/inverse/inverse.pt
+    morpheus train inverse-defaults                                      # both, as shipped
 
 Each run writes its checkpoint, and a report (JSON and plots) into runs/<what>/<UTC time>/;
 earlier runs are never touched. The last line printed is one JSON object of the headline figures.
@@ -108,6 +109,26 @@ def run_inverse(args) -> int:
     return 0
 
 
+# -- both, as shipped --------------------------------------------------------------------------
+
+def add_defaults_args(p) -> None:
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="babbling dataset (.npz)")
+    p.add_argument("--robot", default=None, help="robot spec TOML (default: the 33-motor head)")
+    p.add_argument("--models", type=Path, default=MODELS_DIR, help="where the checkpoints go")
+    p.add_argument("--runs", type=Path, default=REPO / "runs", help="where reports go")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_defaults(args) -> int:
+    """The shipped checkpoints: the self-model, then the inverse network through it."""
+    import argparse
+
+    sm = args.models / "selfmodel.pt"
+    common = {"robot": args.robot, "runs": args.runs, "set": [], "no_progress": args.no_progress}
+    run_selfmodel(argparse.Namespace(data=args.data, out=sm, **common))
+    return run_inverse(argparse.Namespace(selfmodel=sm, out=args.models / "inverse.pt", **common))
+
+
 # -- eval -------------------------------------------------------------------------------------
 
 def add_eval_selfmodel_args(p) -> None:
@@ -140,6 +161,9 @@ TRAIN = {
                   add_selfmodel_args, run_selfmodel),
     "inverse": ("train the amortized inverse network through the frozen self-model",
                 add_inverse_args, run_inverse),
+    "inverse-defaults": ("remake the shipped models/inverse/ checkpoints (self-model, then the "
+                         "inverse network) from the default dataset", add_defaults_args,
+                         run_defaults),
 }
 EVAL = {
     "selfmodel": ("held-out landmark error (mm) of a self-model on a babbling dataset",
