@@ -48,7 +48,8 @@ class Run:
     t0_ns: int
     speech: Speech
     emotion: str
-    timings: dict = field(default_factory=dict)
+    sent_ns: int = 0  # when the utterance (or the first chunk) was published
+    ticks: list = field(default_factory=list)  # servo/state ticks that carried it
 
 
 def _stage_args(stage: str, spec_path: str | None, out: Path, twin_dir: Path,
@@ -192,10 +193,10 @@ class Performer:
         finally:
             sub.undeclare()
             pub.undeclare()
-        return Run(self.out, stream_id, t0, speech, emotion)
+        return Run(self.out, stream_id, t0, speech, emotion, t0, ticks)
 
     def perform(self, speech: Speech, emotion: str, intensity: float = 1.0, style: int = 0,
-                lead_s: float = 1.5, tail_s: float = 1.5, progress=None) -> Run:
+                lead_s: float | None = 1.5, tail_s: float = 1.5, progress=None) -> Run:
         """Publish the utterance to start `lead_s` from now, wait until it has been played."""
         utterance_id = f"perform-{uuid.uuid4().hex[:8]}"
         ticks: list[ServoState] = []
@@ -203,12 +204,14 @@ class Performer:
         sub = self._watch_ticks(utterance_id, ticks)
         pub = self.session.declare_publisher(self.keys.utterance)
         try:
-            t0 = now_ns() + int(lead_s * 1e9)
+            sent = now_ns()
+            # lead_s None: "as soon as possible" (t0 0), audio2bs picks the start itself.
+            t0 = 0 if lead_s is None else sent + int(lead_s * 1e9)
             pub.put(Utterance(utterance_id, speech.sample_rate, speech.pcm, emotion=emotion,
-                              intensity=intensity, style=style, t0_ns=t0,
-                              text=speech.text).encode())
-            self._wait_played(t0, speech, tail_s, ticks, progress)
+                              intensity=intensity, style=style, t0_ns=t0, text=speech.text,
+                              stamp_ns=sent).encode())
+            self._wait_played(t0 or sent, speech, tail_s, ticks, progress)
         finally:
             sub.undeclare()
             pub.undeclare()
-        return Run(self.out, utterance_id, t0, speech, emotion)
+        return Run(self.out, utterance_id, t0 or sent, speech, emotion, sent, ticks)

@@ -19,7 +19,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "vision": ("services.vision.bench", "camera -> landmarks throughput and latency"),
     "inverse": ("services.inverse.bench", "blendshapes -> motors latency"),
     "audio2bs": ("services.audio2bs.bench", "speech -> blendshapes speed"),
-    "e2e": ("shared.bench.e2e", "utterance to servo command, end to end"),
+    "e2e": ("morpheus.perform.bench", "speech to first servo command, end to end"),
 }
 
 
