@@ -320,14 +320,24 @@ class Ssc32uDecoder:
 
 
 class VirtualBoard:
-    """One servo controller on a pseudo-terminal, served by a thread."""
+    """One servo controller on a pseudo-terminal, served by a thread.
 
-    def __init__(self, board: Board, link: str | None = None, seed: int = 0):
+    `chained` boards (Maestros, told apart by device number) hang on the same line, as in a
+    Pololu-protocol daisy chain: every board hears every byte; the `*_raw(name)` views take the
+    board's name (default: `board`)."""
+
+    def __init__(self, board: Board, link: str | None = None, seed: int = 0,
+                 chained: tuple[Board, ...] = ()):
+        if chained and any(b.protocol is Protocol.SSC32U for b in (board, *chained)):
+            raise ValueError("an SSC-32U cannot share a line: daisy chains are Maestros")
         self.board = board
         self.link = str(link) if link is not None else None
-        self.sim = ControllerSim(board, seed)
-        self.decoder = (Ssc32uDecoder(self.sim) if board.protocol is Protocol.SSC32U
-                        else MaestroDecoder(self.sim, board.device))
+        self.sims = {b.name: ControllerSim(b, seed + 101 * i)
+                     for i, b in enumerate((board, *chained))}
+        self.sim = self.sims[board.name]
+        self.decoders = [Ssc32uDecoder(sim) if sim.board.protocol is Protocol.SSC32U
+                         else MaestroDecoder(sim, sim.board.device) for sim in self.sims.values()]
+        self.decoder = self.decoders[0]
         self.bytes_received = 0
         self._lock = threading.Lock()
         self._master: int | None = None
@@ -375,23 +385,28 @@ class VirtualBoard:
         self.stop()
 
     # -- views ------------------------------------------------------------------------------
-    def positions_raw(self) -> np.ndarray:
-        with self._lock:
-            self.sim.advance(time.monotonic())
-            return self.sim.positions_raw()
+    def _now(self) -> None:
+        now = time.monotonic()
+        for sim in self.sims.values():
+            sim.advance(now)
 
-    def targets_raw(self) -> np.ndarray:
+    def positions_raw(self, name: str | None = None) -> np.ndarray:
+        with self._lock:
+            self._now()
+            return self.sims[name or self.board.name].positions_raw()
+
+    def targets_raw(self, name: str | None = None) -> np.ndarray:
         """What the board was last told, raw units (NaN: off)."""
         with self._lock:
-            self.sim.advance(time.monotonic())
-            return self.sim.targets_raw()
+            self._now()
+            return self.sims[name or self.board.name].targets_raw()
 
     def settled(self, tol_raw: float = 2.0) -> bool:
         with self._lock:
-            self.sim.advance(time.monotonic())
-            pos, tgt = self.sim.positions_raw(), self.sim.targets_raw()
-        on = ~np.isnan(tgt)
-        return bool(np.all(np.abs(pos[on] - tgt[on]) <= tol_raw))
+            self._now()
+            views = [(sim.positions_raw(), sim.targets_raw()) for sim in self.sims.values()]
+        return all(bool(np.all(np.abs(pos[~np.isnan(tgt)] - tgt[~np.isnan(tgt)]) <= tol_raw))
+                   for pos, tgt in views)
 
     # -- pty --------------------------------------------------------------------------------
     def _open_pty(self) -> None:
@@ -439,12 +454,13 @@ class VirtualBoard:
                         time.sleep(0.002)
             now = time.monotonic()
             with self._lock:
-                self.sim.advance(now)
+                self._now()
                 reply = b""
                 if data:
                     self.bytes_received += len(data)
-                    self.sim.received(now)
-                    reply = self.decoder.feed(data)
+                    for sim in self.sims.values():
+                        sim.received(now)
+                    reply = b"".join(d.feed(data) for d in self.decoders)
             if reply and fd is not None:
                 try:
                     os.write(fd, reply)
@@ -458,15 +474,26 @@ class VirtualHead:
     def __init__(self, spec: RobotSpec, link_dir: str | Path, seed: int = 0):
         self.spec = spec
         self.link_dir = Path(link_dir)
-        self.boards = {b.name: VirtualBoard(b, str(self.link_dir / b.name), seed=seed * 1000 + i)
-                       for i, b in enumerate(spec.boards)}
-        self._index = [(spec.board(m.board).name, m.channel) for m in spec.motors]
+        # Boards that share a port in the spec are a daisy chain: one line, linked at the name of
+        # its first board. `boards` maps every board name to the VirtualBoard that carries it.
+        lines: dict[str, list[Board]] = {}
+        for b in spec.boards:
+            lines.setdefault(b.port, []).append(b)
+        self.boards: dict[str, VirtualBoard] = {}
+        self._lines: list[VirtualBoard] = []
+        for i, (first, *rest) in enumerate(lines.values()):
+            vb = VirtualBoard(first, str(self.link_dir / first.name), seed=seed * 1000 + i,
+                              chained=tuple(rest))
+            self._lines.append(vb)
+            for b in (first, *rest):
+                self.boards[b.name] = vb
+        self._index = [(m.board, m.channel) for m in spec.motors]
 
     def start(self) -> "VirtualHead":
         self.link_dir.mkdir(parents=True, exist_ok=True)
         started = []
         try:
-            for b in self.boards.values():
+            for b in self._lines:
                 b.start()
                 started.append(b)
         except BaseException:
@@ -476,7 +503,7 @@ class VirtualHead:
         return self
 
     def stop(self) -> None:
-        for b in self.boards.values():
+        for b in self._lines:
             b.stop()
 
     @property
@@ -484,15 +511,15 @@ class VirtualHead:
         return {name: b.link for name, b in self.boards.items()}
 
     def motor_positions_raw(self) -> np.ndarray:
-        per_board = {name: b.positions_raw() for name, b in self.boards.items()}
+        per_board = {name: b.positions_raw(name) for name, b in self.boards.items()}
         return np.array([per_board[name][ch] for name, ch in self._index], dtype=np.float64)
 
     def motor_targets_raw(self) -> np.ndarray:
-        per_board = {name: b.targets_raw() for name, b in self.boards.items()}
+        per_board = {name: b.targets_raw(name) for name, b in self.boards.items()}
         return np.array([per_board[name][ch] for name, ch in self._index], dtype=np.float64)
 
     def settled(self, tol_raw: float = 2.0) -> bool:
-        return all(b.settled(tol_raw) for b in self.boards.values())
+        return all(b.settled(tol_raw) for b in self._lines)
 
     def __enter__(self) -> "VirtualHead":
         return self.start()

@@ -7,6 +7,8 @@ Vendor differences are data in `protocol.py`; the drivers only decide what to se
 from __future__ import annotations
 
 import logging
+import threading
+import time
 from abc import ABC, abstractmethod
 from typing import Callable, Iterable, Mapping, Protocol as TypingProtocol
 
@@ -29,11 +31,42 @@ class BoardLost(ConnectionError):
     """The board stopped answering or its port failed; reconnect and start over."""
 
 
-class ServoDriver(ABC):
-    """One servo board on one port."""
+class SerialLine:
+    """One open serial port, shared by the boards on it (a Pololu-protocol daisy chain: every
+    board hears every command and only the addressed one acts or answers).
 
-    def __init__(self, board: Board, port: SerialPort):
-        self.board, self.port = board, port
+    Frames are written whole, one `write` each. Questions are serialized: a blocking question
+    (`ServoDriver._ask`, from a connector thread) holds `lock` for its answer, and the loop's
+    non-blocking health query holds `asker` until its answer is in, so no one reads another's
+    answer or flushes it away."""
+
+    def __init__(self, port: SerialPort, path: str):
+        self.port, self.path = port, path
+        self.lock = threading.Lock()
+        self.users = 1
+        self.asker: "ServoDriver | None" = None
+        self.broken = False  # a failed operation: the next connect opens the port afresh
+
+    def release(self, driver: "ServoDriver") -> None:
+        with self.lock:
+            if self.asker is driver:
+                self.asker = None
+            self.users -= 1
+            last = self.users == 0
+        if last:
+            try:
+                self.port.close()
+            except (OSError, ValueError) as e:
+                log.debug("port %s: close: %s", self.path, e)
+
+
+class ServoDriver(ABC):
+    """One servo board on a serial line (its own, or one it shares in a daisy chain)."""
+
+    def __init__(self, board: Board, line: SerialLine | SerialPort):
+        if not isinstance(line, SerialLine):
+            line = SerialLine(line, board.port)
+        self.board, self.line, self.port = board, line, line.port
         self.bytes_sent = 0
         self.frames_sent = 0
         self._pending_query = False
@@ -74,17 +107,30 @@ class ServoDriver(ABC):
         try:
             self.port.write(data)
         except (OSError, ValueError) as e:  # SerialException is an OSError; ValueError: closed
+            self.line.broken = True
             raise BoardLost(f"board {self.board.name}: write failed ({e})") from e
         self.bytes_sent += len(data)
         return len(data)
 
+    def _exchange(self, query: bytes, read: Callable[[], bytes], what: str) -> bytes:
+        """Ask and wait for the answer, with the line to ourselves (connector threads only)."""
+        deadline = time.monotonic() + 1.0
+        while True:
+            with self.line.lock:
+                if self.line.asker is None:
+                    try:
+                        self.port.reset_input_buffer()
+                        self._write(query)
+                        return read()
+                    except (OSError, ValueError) as e:
+                        self.line.broken = True
+                        raise BoardLost(f"board {self.board.name}: {what} failed ({e})") from e
+            if time.monotonic() > deadline:
+                raise BoardLost(f"board {self.board.name}: the line stayed busy for 1 s")
+            time.sleep(0.002)
+
     def _ask(self, query: bytes, n: int, what: str) -> bytes:
-        try:
-            self.port.reset_input_buffer()
-            self._write(query)
-            answer = self.port.read(n)
-        except (OSError, ValueError) as e:
-            raise BoardLost(f"board {self.board.name}: {what} failed ({e})") from e
+        answer = self._exchange(query, lambda: self.port.read(n), what)
         if len(answer) != n:
             raise BoardLost(f"board {self.board.name} on {self.board.port} did not answer {what} "
                             f"(got {len(answer)} of {n} bytes): is it powered, on this port, and "
@@ -99,18 +145,29 @@ class ServoDriver(ABC):
     def send_off(self, channels: Iterable[int]) -> int:
         return self._write(self.off_bytes(channels))
 
-    def start_health_check(self) -> None:
-        """Send the health query now; `poll_health` collects the answer on later ticks."""
+    def start_health_check(self) -> bool:
+        """Send the health query now, unless the line is busy (then False: try next tick);
+        `poll_health` collects the answer on later ticks. Never blocks."""
         if self._pending_query:
-            return
-        query, _ = self.health_query()
+            return True
+        if not self.line.lock.acquire(blocking=False):
+            return False
         try:
-            self.port.reset_input_buffer()
-        except (OSError, ValueError) as e:
-            raise BoardLost(f"board {self.board.name}: port failed ({e})") from e
-        self._reply.clear()
-        self._write(query)
-        self._pending_query = True
+            if self.line.asker is not None:
+                return False
+            query, _ = self.health_query()
+            try:
+                self.port.reset_input_buffer()
+            except (OSError, ValueError) as e:
+                self.line.broken = True
+                raise BoardLost(f"board {self.board.name}: port failed ({e})") from e
+            self._reply.clear()
+            self._write(query)
+            self.line.asker = self
+            self._pending_query = True
+            return True
+        finally:
+            self.line.lock.release()
 
     def poll_health(self) -> bool | None:
         """Non-blocking: True once the answer is complete, None while waiting."""
@@ -122,18 +179,18 @@ class ServoDriver(ABC):
             if waiting:
                 self._reply += self.port.read(min(waiting, n - len(self._reply)))
         except (OSError, ValueError) as e:
+            self.line.broken = True
             raise BoardLost(f"board {self.board.name}: read failed ({e})") from e
         if len(self._reply) < n:
             return None
         self._pending_query = False
+        self.line.asker = None
         self.check_answer(bytes(self._reply))
         return True
 
     def close(self) -> None:
-        try:
-            self.port.close()
-        except (OSError, ValueError) as e:
-            log.debug("board %s: close: %s", self.board.name, e)
+        self._pending_query = False
+        self.line.release(self)
 
 
 class MaestroDriver(ServoDriver):
@@ -143,8 +200,9 @@ class MaestroDriver(ServoDriver):
     also keeps the board's serial timeout (a board setting, see `serial_timeout_ms`) from firing
     while the host is alive."""
 
-    def __init__(self, board: Board, port: SerialPort, speed: int = 0, accel: int = 0):
-        super().__init__(board, port)
+    def __init__(self, board: Board, line: SerialLine | SerialPort, speed: int = 0,
+                 accel: int = 0):
+        super().__init__(board, line)
         self.codec = p.MaestroCodec(board.device if board.protocol is Protocol.POLOLU else None)
         self.speed, self.accel = speed, accel
         self.last_errors = 0
@@ -194,18 +252,14 @@ class MaestroDriver(ServoDriver):
 class Ssc32uDriver(ServoDriver):
     """Lynxmotion SSC-32U: one ASCII group move per frame, only the channels that changed."""
 
-    def __init__(self, board: Board, port: SerialPort, move_ms: int = 20):
-        super().__init__(board, port)
+    def __init__(self, board: Board, line: SerialLine | SerialPort, move_ms: int = 20):
+        super().__init__(board, line)
         self.move_ms = move_ms  # the group's T: spread each step over one tick
         self._last: dict[int, int] = {}
 
     def ping(self) -> None:
-        try:
-            self.port.reset_input_buffer()
-            self._write(p.SSC32U_VERSION_QUERY)
-            answer = self.port.read_until(b"\r")
-        except (OSError, ValueError) as e:
-            raise BoardLost(f"board {self.board.name}: VER failed ({e})") from e
+        answer = self._exchange(p.SSC32U_VERSION_QUERY, lambda: self.port.read_until(b"\r"),
+                                "VER")
         if not answer.endswith(b"\r"):
             raise BoardLost(f"board {self.board.name} on {self.board.port} did not answer VER: "
                             f"is it powered, on this port, at {self.board.baud} baud?")
@@ -241,12 +295,23 @@ def open_serial(board: Board, timeout_s: float = 0.1):
 
 def make_driver_factory(maestro_speed: int = 0, maestro_accel: int = 0, ssc_move_ms: int = 20,
                         timeout_s: float = 0.1) -> Callable[[Board], ServoDriver]:
-    """A factory `board -> connected driver` over pyserial; what the service is given by default."""
+    """A factory `board -> connected driver` over pyserial; what the service is given by default.
+    Boards on the same port (a daisy chain) share one open line."""
+    lines: dict[str, SerialLine] = {}
+    lock = threading.Lock()
 
     def open_driver(board: Board) -> ServoDriver:
-        port = open_serial(board, timeout_s)
+        with lock:
+            line, reuse = lines.get(board.port), False
+            if line is not None:
+                with line.lock:
+                    if not line.broken and line.users > 0:
+                        line.users += 1
+                        reuse = True
+            if not reuse:
+                line = lines[board.port] = SerialLine(open_serial(board, timeout_s), board.port)
         if board.protocol is Protocol.SSC32U:
-            return Ssc32uDriver(board, port, ssc_move_ms)
-        return MaestroDriver(board, port, maestro_speed, maestro_accel)
+            return Ssc32uDriver(board, line, ssc_move_ms)
+        return MaestroDriver(board, line, maestro_speed, maestro_accel)
 
     return open_driver

@@ -192,14 +192,24 @@ def check_bandwidth(board: Board, channels: Iterable[int], rate_hz: float,
                     max_link_share: float) -> int:
     """Refuse a board whose worst-case frame takes more than `max_link_share` of a tick on the
     wire at its baud rate; returns the worst-case bytes per frame."""
-    n = len(worst_case_frame(board, channels))
-    seconds = frame_seconds(n, board.baud)
+    return check_line([(board, channels)], rate_hz, max_link_share)[board.name]
+
+
+def check_line(boards: list[tuple[Board, Iterable[int]]], rate_hz: float,
+               max_link_share: float) -> dict[str, int]:
+    """The same for every board on one serial line (a daisy chain shares the wire's time)."""
+    sizes = {b.name: len(worst_case_frame(b, chans)) for b, chans in boards}
+    nchan = sum(len(set(chans)) for _, chans in boards)
+    n, baud = sum(sizes.values()), min(b.baud for b, _ in boards)
+    seconds = frame_seconds(n, baud)
     budget = max_link_share / rate_hz
     if seconds > budget:
+        names = " + ".join(repr(b.name) for b, _ in boards)
+        protos = "/".join(sorted({b.protocol.value for b, _ in boards}))
         raise BandwidthError(
-            f"board {board.name!r} ({board.protocol.value}, {board.baud} baud): a frame of "
-            f"{len(set(channels))} channels is {n} bytes = {seconds * 1000:.1f} ms on the wire, "
-            f"but at {rate_hz:g} Hz a tick is {1000 / rate_hz:.1f} ms and the link may use "
-            f"{max_link_share:.0%} of it ({budget * 1000:.1f} ms). Raise the baud rate, move "
-            f"channels to another board, or lower rate_hz")
-    return n
+            f"board {names} ({protos}, {baud} baud): a frame of {nchan} channels is {n} bytes = "
+            f"{seconds * 1000:.1f} ms on the wire, but at {rate_hz:g} Hz a tick is "
+            f"{1000 / rate_hz:.1f} ms and the link may use {max_link_share:.0%} of it "
+            f"({budget * 1000:.1f} ms). Raise the baud rate, move channels to another board, or "
+            f"lower rate_hz")
+    return sizes

@@ -20,11 +20,11 @@ import numpy as np
 from services.actuation.config import ActuationConfig
 from services.actuation.core import ActuationCore
 from services.actuation.driver import ServoDriver, make_driver_factory
-from services.actuation.protocol import check_bandwidth
+from services.actuation.protocol import check_line
 from services.actuation.supervisor import DISCONNECTED, RUNNING, STARTUP, WAITING, BoardLink
 from services.actuation.ticker import Ticker
 from shared.messages import Estop, FacePosition, MotorFrame, ServoState
-from shared.robot_spec import Board, RobotSpec
+from shared.robot_spec import Board, Protocol, RobotSpec
 from shared.service import SampleMeta, Service
 from shared.zenoh_config import ZenohConfig
 
@@ -40,16 +40,27 @@ def board_channels(spec: RobotSpec) -> dict[str, list[tuple[int, int]]]:
 
 
 def check_boards(spec: RobotSpec, cfg: ActuationConfig) -> dict[str, int]:
-    """The bandwidth check for every board: worst-case bytes per frame, or BandwidthError."""
-    by_port: dict[str, list[str]] = {}
+    """Worst-case bytes per frame for every board, after checking that each serial line can
+    carry the loop rate (BandwidthError) and that boards sharing a line can share it."""
+    chans = board_channels(spec)
+    lines: dict[str, list[Board]] = {}
     for b in spec.boards:
-        by_port.setdefault(b.port, []).append(b.name)
-    shared = {port: names for port, names in by_port.items() if len(names) > 1}
-    if shared:
-        raise ValueError(f"boards {shared} share a serial port; actuation opens one port per "
-                         f"board: give each its own port (--set ports=<board>=<port>,...)")
-    return {b.name: check_bandwidth(b, [ch for _, ch in board_channels(spec)[b.name]],
-                                    cfg.rate_hz, cfg.max_link_share) for b in spec.boards}
+        lines.setdefault(b.port, []).append(b)
+    out: dict[str, int] = {}
+    for port, boards in lines.items():
+        if len(boards) > 1:
+            names = [b.name for b in boards]
+            if any(b.protocol is not Protocol.POLOLU for b in boards):
+                raise ValueError(f"boards {names} share {port}: a shared line needs the pololu "
+                                 f"protocol on every board (device numbers tell them apart); "
+                                 f"set protocol = \"pololu\" or give each board its own port")
+            devices = [b.device for b in boards]
+            if len(set(devices)) != len(devices):
+                raise ValueError(f"boards {names} share {port} with device numbers {devices}: "
+                                 f"give each a different device number")
+        out.update(check_line([(b, [ch for _, ch in chans[b.name]]) for b in boards],
+                              cfg.rate_hz, cfg.max_link_share))
+    return out
 
 
 class ActuationService(Service):

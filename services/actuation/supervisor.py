@@ -121,9 +121,8 @@ class BoardLink:
                     self._health_sent_at = None
                 elif now - self._health_sent_at > self.health_answer_s:
                     raise BoardLost(f"board {self.board.name} stopped answering health queries")
-            elif now >= self._next_health:
-                self._driver.start_health_check()
-                self._health_sent_at = now
+            elif now >= self._next_health and self._driver.start_health_check():
+                self._health_sent_at = now  # (a busy shared line: try again next tick)
                 self._next_health = now + self.health_period_s
         except BoardLost as e:
             self._lose(e)

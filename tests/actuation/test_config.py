@@ -55,3 +55,9 @@ def test_the_limiter_never_exceeds_speed_acceleration_or_walls_and_gets_there(ta
     vel = np.diff(pos[:10 * len(targets) + 1]) / 0.02
     assert np.all(np.abs(vel) <= vmax + 1e-6)
     assert np.all(np.abs(np.diff(np.r_[0.0, vel])) <= amax * 0.02 * (1 + 1e-9) + 1e-6)
+
+
+def test_boards_sharing_a_line_must_use_the_pololu_protocol_and_distinct_devices():
+    spec = load_spec().with_ports({"maestro24": "/dev/ttyACM0", "maestro12": "/dev/ttyACM0"})
+    with pytest.raises(ValueError, match="pololu"):
+        check_boards(spec, ActuationConfig())

@@ -254,3 +254,33 @@ def test_the_bandwidth_check_refuses_an_impossible_board(tmp_path):
     assert out.returncode == 1
     assert "board 'ssc'" in out.stdout and "115200 baud" in out.stdout
     assert "32 channels" in out.stdout and "ms" in out.stdout
+
+
+def test_two_maestros_daisy_chained_on_one_line_are_both_driven(tmp_path):
+    # The paper's head with both Maestros on one serial line, told apart by device number.
+    text = open(SPEC.source).read()
+    text = text.replace('protocol = "maestro"', 'protocol = "pololu"').replace(
+        'port = "/dev/ttyACM2"', 'port = "/dev/ttyACM0"')
+    (tmp_path / "chain.toml").write_text(text)
+    chain = load_spec(tmp_path / "chain.toml")
+    assert {b.port for b in chain.boards} == {"/dev/ttyACM0"}
+    with in_process_router() as ep, client_session(ep) as session, \
+            VirtualHead(chain, tmp_path / "ports", seed=1) as head:
+        assert len(set(head.ports.values())) == 1  # one pseudo-terminal carries both boards
+        ports = ",".join(f"{k}={v}" for k, v in head.ports.items())
+        proc = spawn(["-m", "services.actuation", "--robot", str(tmp_path / "chain.toml"),
+                      "--set", f"ports={ports}", "--set", "health_period_s=0.2"], ep)
+        try:
+            wait_alive(session, K.alive("actuation"), proc=proc)
+            target = np.full(EXPR.size, 0.6)
+            got = wait_settled_at(head, expected_raw(target), feed=lambda: live(session, target))
+            assert np.all(np.abs(got - expected_raw(target)) <= 2.0)  # motors on both boards
+            time.sleep(0.6)  # several health queries each, sharing the line's answers
+            boards = query_status(session, K, "actuation")["actuation"]["boards"]
+            assert {b["state"] for b in boards.values()} == {"running"}
+            assert all(b["losses"] == 0 for b in boards.values())
+            # 0xAA, device, 0x1F, count, first channel, then two bytes per target
+            assert boards["maestro24"]["bytes_per_frame"] == 5 + 2 * 24
+        finally:
+            rc, out, _ = stop(proc)
+        assert rc == 0, out
