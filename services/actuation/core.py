@@ -124,9 +124,8 @@ class ActuationCore:
             log.info("watchdog: no fresh frame for %.2f s, easing to the start pose",
                      self.cfg.watchdog_s)
             self.held.clear()
-        commanded = set(self.held)
-        blinks_ok = not fresh and not commanded.intersection(self.life.eyelids)
-        life = self.life.update(now_ns / NS, self.dt, blinks_ok)
+        # Blinks only while nothing plays: frames (which may command the eyelids) are not fresh.
+        life = self.life.update(now_ns / NS, self.dt, blinks_allowed=not fresh)
 
         norm = self.start_norm.copy()
         for mid, v in life.items():

@@ -54,10 +54,6 @@ class Life:
         self.face: FacePosition | None = None
         self.face_at = -1e9
 
-    @property
-    def eyelids(self) -> tuple[int, ...]:
-        return tuple(self.blink)
-
     def on_face(self, face: FacePosition, now_s: float) -> None:
         self.face, self.face_at = face, now_s
 
