@@ -25,11 +25,14 @@ from scipy import sparse
 from scipy.spatial import Delaunay
 
 from shared.messages import NUM_LANDMARKS
-from twin.face_model import (LOWER_LIP_INNER, LOWER_LIP_OUTER, UPPER_LIP_INNER, UPPER_LIP_OUTER)
+from twin.face_model import (LEFT_EYE_LOWER, LEFT_EYE_UPPER, LOWER_LIP_INNER, LOWER_LIP_OUTER,
+                             RIGHT_EYE_LOWER, RIGHT_EYE_UPPER, UPPER_LIP_INNER, UPPER_LIP_OUTER)
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 # Pairs across the mouth: upper inner lip point -> the lower inner lip point facing it.
 LIP_PAIRS = tuple(zip(UPPER_LIP_INNER, (78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308)))
+# Each eye's opening as a closed ring: the upper lid corner to corner, then the lower lid back.
+EYE_RINGS = (RIGHT_EYE_UPPER + RIGHT_EYE_LOWER[-2:0:-1], LEFT_EYE_UPPER + LEFT_EYE_LOWER[-2:0:-1])
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,14 @@ class TwinCamera:
         self._light = np.asarray(light, np.float64) / np.linalg.norm(light)
         self._rest_xyz = self._xyz(np.zeros((NUM_LANDMARKS, 3)))
         self._rest_lambert = self._lambert(self._rest_xyz)
+        # Two layers: skin (the photo with the eye openings painted over from the lids around
+        # them) warps with the face; the eyes show only through the deformed lid openings, so a
+        # closing lid covers the eye instead of squashing it.
+        openings = np.zeros((h, w), np.uint8)
+        for ring in EYE_RINGS:
+            cv2.fillPoly(openings, [np.round(self.rest_px[list(ring), :2]).astype(np.int32)], 255)
+        self.skin = cv2.inpaint(self.image, cv2.dilate(openings, np.ones((3, 3), np.uint8)), 5,
+                                cv2.INPAINT_TELEA)
 
     @property
     def px_per_mm(self) -> float:
@@ -154,8 +165,9 @@ class TwinCamera:
         back = cv2.remap(fwd, probe[..., 0], probe[..., 1], cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
         full = cv2.resize(back, (w, h), interpolation=cv2.INTER_LINEAR)
-        out = cv2.remap(self.image, self._xx - full[..., 0], self._yy - full[..., 1],
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        map_x, map_y = self._xx - full[..., 0], self._yy - full[..., 1]
+        out = cv2.remap(self.skin, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        self._eyes(out, disp_mm, map_x, map_y)
         if self.shading:
             ratio = self._lambert(self._xyz(disp_mm)) / self._rest_lambert - 1.0
             ratio = np.clip(ratio * self.shading, -0.25, 0.25)
@@ -166,6 +178,27 @@ class TwinCamera:
             out = np.clip(out * (1.0 + r[..., None]), 0, 255).astype(np.uint8)
         self._mouth(out, disp_mm)
         return out
+
+    def _eyes(self, out: np.ndarray, disp_mm: np.ndarray, map_x: np.ndarray,
+              map_y: np.ndarray) -> None:
+        """Show the eyes through the deformed lid openings (in place)."""
+        pos = self.landmarks_px(disp_mm)
+        hh, ww = out.shape[:2]
+        for ring in EYE_RINGS:
+            pts = pos[list(ring)]
+            x0, y0 = np.maximum(np.floor(pts.min(0)).astype(int) - 2, 0)
+            x1, y1 = np.ceil(pts.max(0)).astype(int) + 3
+            x1, y1 = min(x1, ww), min(y1, hh)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            cv2.fillPoly(mask, [np.round((pts - [x0, y0]) * 256).astype(np.int32)], 255,
+                         cv2.LINE_AA, 8)
+            eye = cv2.remap(self.image, map_x[y0:y1, x0:x1], map_y[y0:y1, x0:x1],
+                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            a = mask.astype(np.float32)[..., None] / 255.0
+            roi = out[y0:y1, x0:x1].astype(np.float32)
+            out[y0:y1, x0:x1] = (roi * (1 - a) + eye.astype(np.float32) * a).astype(np.uint8)
 
     def _mouth(self, out: np.ndarray, disp_mm: np.ndarray) -> None:
         """Paint the opening between the inner lips: dark cavity, upper teeth (in place)."""

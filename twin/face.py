@@ -8,7 +8,7 @@ from shared.robot_spec import RobotSpec
 from twin.camera import IDENTITIES, TwinCamera, rest_face
 from twin.face_model import FaceModel
 
-DEFAULT_IDENTITY = "hopper"  # see twin/README.md: detected in more poses than the astronaut
+DEFAULT_IDENTITY = "astronaut"  # see TwinConfig.identity for the measurements
 HEAD_IPD_MM = 63.0  # the twin head's interpupillary distance: fixes its millimetre scale
 
 

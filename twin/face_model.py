@@ -60,37 +60,37 @@ class Actuator:
 # Motor id -> actuator, for the paper's 33-motor head (motor names and ranges: the robot spec).
 # Sides are the subject's: "left" is image right, +x.
 ACTUATORS: dict[int, Actuator] = {
-    1: Actuator((425, 411, 280, 330, 266, 352), (2.5, -6.0, 2.0), 9.0),  # left cheek raise
-    2: Actuator((358, 279, 429, 294, 327, 331), (0.8, -3.5, 0.5), 4.5),  # left nose sneer
-    3: Actuator((336, 296, 285, 295, 282), (0.0, -7.0, 0.0), 7.0),  # left brow centre up/down
-    4: Actuator((334, 293, 300, 283, 276), (0.5, -7.0, 0.0), 7.0),  # left brow peak up/down
+    1: Actuator((425, 411, 280, 330, 266, 352), (3.0, -8.0, 2.5), 9.0),  # left cheek raise
+    2: Actuator((358, 279, 429, 294, 327, 331), (1.0, -5.0, 0.5), 5.0),  # left nose sneer
+    3: Actuator((336, 296, 285, 295, 282), (0.0, -9.0, 0.0), 7.0),  # left brow centre up/down
+    4: Actuator((334, 293, 300, 283, 276), (0.5, -9.0, 0.0), 7.0),  # left brow peak up/down
     5: Actuator((386, 385, 387, 384, 388, 466, 398), (0.0, 7.5, 0.5), 3.2, (0.0, -2.5, 0.0),
                 "lid_up"),  # left upper lid: 1 = closed
-    6: Actuator((374, 373, 380, 381, 390, 249), (0.0, -3.0, 0.0), 3.2, (0.0, 1.2, 0.0),
+    6: Actuator((374, 373, 380, 381, 390, 249), (0.0, -4.5, 0.0), 3.5, (0.0, 1.2, 0.0),
                 "lid_low"),  # left lower lid: 1 = up (squint)
-    8: Actuator((0, 13, 12, 11, 37, 267), (0.0, -3.0, 0.6), 5.0, None, "upper"),  # upper lip up
-    9: Actuator((291, 409, 308, 415, 270), (3.0, -5.0, 0.5), 6.0, None, "upper"),  # L corner up
-    10: Actuator((37, 39, 40, 80, 81, 82), (0.0, -3.2, 0.3), 5.0, None, "upper"),  # R upper lip
-    13: Actuator((152, 175, 199, 200, 18), (0.0, -2.5, 1.0), 8.0, None, "lower"),  # chin (passive)
-    14: Actuator((291, 375, 321, 308, 324), (0.8, 4.0, 0.0), 6.0, None, "lower"),  # L corner down
-    15: Actuator((17, 14, 16, 15, 84, 314), (0.0, 4.0, 0.3), 5.0, None, "lower"),  # lower lip down
-    16: Actuator((314, 405, 321, 317, 402, 318), (0.0, 3.5, 0.0), 5.0, None, "lower"),  # L low lip
-    17: Actuator((84, 181, 91, 87, 178, 88), (0.0, 3.5, 0.0), 5.0, None, "lower"),  # R low lip
-    18: Actuator((18, 200, 199, 17, 16, 15), (0.0, -3.0, 1.5), 7.0, None, "lower"),  # chin active
-    19: Actuator((61, 146, 91, 78, 95), (-0.8, 4.0, 0.0), 6.0, None, "lower"),  # R corner down
+    8: Actuator((0, 13, 12, 11, 37, 267), (0.0, -5.0, 0.6), 6.0, None, "upper"),  # upper lip up
+    9: Actuator((291, 409, 308, 415, 270), (4.5, -7.0, 0.5), 7.0, None, "upper"),  # L corner up
+    10: Actuator((37, 39, 40, 80, 81, 82), (0.0, -5.0, 0.3), 6.0, None, "upper"),  # R upper lip
+    13: Actuator((152, 175, 199, 200, 18), (0.0, -4.0, 1.0), 8.0, None, "lower"),  # chin (passive)
+    14: Actuator((291, 375, 321, 308, 324), (1.5, 8.0, 0.0), 7.0, None, "lower"),  # L corner down
+    15: Actuator((17, 14, 16, 15, 84, 314), (0.0, 6.5, 0.3), 6.0, None, "lower"),  # lower lip down
+    16: Actuator((314, 405, 321, 317, 402, 318), (0.0, 7.5, 0.0), 6.5, None, "lower"),  # L low lip
+    17: Actuator((84, 181, 91, 87, 178, 88), (0.0, 7.5, 0.0), 6.5, None, "lower"),  # R low lip
+    18: Actuator((18, 200, 199, 17, 16, 15), (0.0, -4.5, 1.5), 7.0, None, "lower"),  # chin active
+    19: Actuator((61, 146, 91, 78, 95), (-1.5, 8.0, 0.0), 7.0, None, "lower"),  # R corner down
     20: Actuator((152, 148, 176, 149, 377, 400, 378, 175, 199, 200, 18, 17, 14, 84, 314),
-                 (5.0, 0.0, 0.0), 12.0, None, "lower"),  # jaw sideways: 1 = to the left
-    21: Actuator((267, 269, 270, 312, 311, 310), (0.0, -3.2, 0.3), 5.0, None, "upper"),  # L upper
-    22: Actuator((61, 185, 78, 191, 40), (-3.0, -5.0, 0.5), 6.0, None, "upper"),  # R corner up
+                 (7.0, 0.0, 0.0), 12.0, None, "lower"),  # jaw sideways: 1 = to the left
+    21: Actuator((267, 269, 270, 312, 311, 310), (0.0, -5.0, 0.3), 6.0, None, "upper"),  # L upper
+    22: Actuator((61, 185, 78, 191, 40), (-4.5, -7.0, 0.5), 7.0, None, "upper"),  # R corner up
     23: Actuator((), (0.0, 14.0, -1.0), 0.0, None, "lower", jaw=True),  # jaw opening
-    25: Actuator((145, 144, 153, 154, 163, 7), (0.0, -3.0, 0.0), 3.2, (0.0, 1.2, 0.0),
+    25: Actuator((145, 144, 153, 154, 163, 7), (0.0, -4.5, 0.0), 3.5, (0.0, 1.2, 0.0),
                  "lid_low"),  # right lower lid: 1 = up
     26: Actuator((159, 158, 160, 157, 161, 246, 173), (0.0, 7.5, 0.5), 3.2, (0.0, -2.5, 0.0),
                  "lid_up"),  # right upper lid: 1 = closed
-    27: Actuator((105, 63, 70, 53, 46), (-0.5, -7.0, 0.0), 7.0),  # right brow peak
-    28: Actuator((107, 66, 55, 65, 52), (0.0, -7.0, 0.0), 7.0),  # right brow centre
-    29: Actuator((129, 49, 209, 64, 98, 102), (-0.8, -3.5, 0.5), 4.5),  # right nose sneer
-    30: Actuator((205, 187, 50, 101, 36, 123), (-2.5, -6.0, 2.0), 9.0),  # right cheek raise
+    27: Actuator((105, 63, 70, 53, 46), (-0.5, -9.0, 0.0), 7.0),  # right brow peak
+    28: Actuator((107, 66, 55, 65, 52), (0.0, -9.0, 0.0), 7.0),  # right brow centre
+    29: Actuator((129, 49, 209, 64, 98, 102), (-1.0, -5.0, 0.5), 5.0),  # right nose sneer
+    30: Actuator((205, 187, 50, 101, 36, 123), (-3.0, -8.0, 2.5), 9.0),  # right cheek raise
 }
 # Where skin drags a neighbour along: (from, to, fraction of `to`'s field driven by `from`).
 LEAKS = ((1, 9, 0.25), (30, 22, 0.25), (1, 6, 0.3), (30, 25, 0.3), (2, 21, 0.2), (29, 10, 0.2),
@@ -174,10 +174,12 @@ class FaceModel:
         d = np.linalg.norm(self.rest[:, None, :2] - self.rest[None, list(anchors), :2],
                            axis=-1)  # (468, anchors)
         w = np.exp(-0.5 * (d / sigma) ** 2).max(axis=1)
+        corner = np.zeros(NUM_LANDMARKS, bool)
+        corner[list(MOUTH_CORNERS + (78, 308))] = True  # on both lips: both sides drive them
         if gate == "upper":
-            w = np.where(self._below_mouth, 0.12 * w, w)
+            w = np.where(self._below_mouth & ~corner, 0.12 * w, w)
         elif gate == "lower":
-            w = np.where(self._below_mouth, w, 0.12 * w)
+            w = np.where(self._below_mouth | corner, w, 0.12 * w)
         elif gate == "lid_up":
             w = np.where(self._below_eye, 0.1 * w, w)
         elif gate == "lid_low":

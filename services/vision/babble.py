@@ -127,6 +127,29 @@ def make_plan(spec: RobotSpec, n: int, seed: int = 0, mix: PlanMix = PlanMix()) 
     return BabblePlan(tuple(ids), np.clip(np.array(cmds, np.float64), 0, 1), np.array(ks), seed)
 
 
+def order_nearest(plan: BabblePlan, spec: RobotSpec) -> BabblePlan:
+    """The same poses, visited greedily nearest-first (largest raw move of any motor, which is
+    what a speed-limited head waits for); the neutral repeats keep their places."""
+    span = np.array([abs(spec.motor(i).upper - spec.motor(i).lower) for i in plan.motor_ids])
+    neutral = plan.kinds == "neutral"
+    slots = np.flatnonzero(~neutral)
+    pts = plan.commands[slots] * span
+    left = np.ones(len(slots), bool)
+    cur = spec.start_norm(plan.motor_ids) * span
+    order = []
+    for _ in range(len(slots)):
+        d = np.abs(pts - cur).max(axis=1)
+        d[~left] = np.inf
+        k = int(np.argmin(d))
+        order.append(k)
+        left[k] = False
+        cur = pts[k]
+    cmds, kinds = plan.commands.copy(), plan.kinds.copy()
+    cmds[slots] = plan.commands[slots][order]
+    kinds[slots] = plan.kinds[slots][order]
+    return BabblePlan(plan.motor_ids, cmds, kinds, plan.seed)
+
+
 def interpupillary_px(xy: np.ndarray) -> float:
     """Distance between the eye centres (mean of each eye's two corners), pixels."""
     (r0, r1), (l0, l1) = EYE_CORNERS

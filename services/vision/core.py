@@ -95,7 +95,10 @@ class OpenCVSource:
             int(d) if d.isdigit() else d))
         self._cap = None
         self._seq = 0
-        self.reopen()
+        try:
+            self.reopen()
+        except SourceError as e:  # not fatal: the service keeps reopening it
+            log.warning("%s", e)
 
     def reopen(self) -> None:
         import cv2
@@ -115,7 +118,7 @@ class OpenCVSource:
         import cv2
 
         if self._cap is None:
-            raise SourceError(f"camera {self.device!r} is closed")
+            raise SourceError(f"camera {self.device!r} is not open")
         ok, img = self._cap.read()
         if not ok and self.loop:
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
@@ -144,10 +147,10 @@ class Detection:
 class FaceMeshDetector:
     """MediaPipe FaceMesh from the model bundled with mediapipe 0.10.21 (offline), 468 points.
 
-    Built once (it takes a while); `detect` is called per frame. `static_image_mode=False` tracks
-    the face from frame to frame (faster; it re-detects when it loses the face)."""
+    Built once; `detect` is called per frame. `static_image_mode=False` tracks the face from
+    frame to frame (faster; it re-detects when it loses the face), True detects on every frame."""
 
-    def __init__(self, static_image_mode: bool = False, min_detection_confidence: float = 0.5,
+    def __init__(self, static_image_mode: bool = True, min_detection_confidence: float = 0.5,
                  min_tracking_confidence: float = 0.5):
         import mediapipe as mp
 
