@@ -5,7 +5,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.audio2bs.runtime import DEFAULT_CHECKPOINT
-from shared.emotions import EMOTION_CONTROLS
 
 
 @dataclass(frozen=True)
@@ -19,8 +18,6 @@ class Audio2BSConfig:
     max_seconds: float = 600.0
     # Frames decoded per block for whole utterances (bounds memory on long clips).
     block_frames: int = 512
-    # Emotion control used by streams whose chunks say nothing else (chunks carry their own).
-    default_emotion: str = "auto"
     # A stream that sends nothing for this long is closed (its last frames are flushed).
     stream_timeout_s: float = 5.0
     # When an utterance asks for playback "as soon as possible" (t0_ns = 0), frame 0 is due this
@@ -37,8 +34,5 @@ class Audio2BSConfig:
             raise ValueError(f"max_seconds {self.max_seconds} must be in [1, 14400]")
         if not 16 <= self.block_frames <= 100000:
             raise ValueError("block_frames must be in [16, 100000] (512 is a good value)")
-        if self.default_emotion not in EMOTION_CONTROLS:
-            raise ValueError(f"default_emotion {self.default_emotion!r} is not one of "
-                             f"{EMOTION_CONTROLS}")
         if self.stream_timeout_s <= 0 or self.start_delay_s < 0:
             raise ValueError("stream_timeout_s must be > 0 and start_delay_s >= 0")

@@ -112,18 +112,37 @@ class _BandSelfAttention(nn.Module):
         self.rel = nn.Parameter(torch.zeros(heads, past + future + 1))
         self.drop = dropout
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, q0: int = 0,
+                q1: int | None = None) -> torch.Tensor:
+        """Outputs for query rows q0..q1-1 of x (B, T, d), keys over all of x -> (B, q1-q0, d).
+        Long inputs are processed in query blocks whose keys are only the band they need."""
+        T = x.shape[1]
+        q1 = T if q1 is None else q1
+        block = 64
+        if q1 - q0 <= block:
+            return self._rows(x, mask, q0, q1)
+        outs = []
+        for a in range(q0, q1, block):
+            b = min(a + block, q1)
+            k0, k1 = max(0, a - self.past), min(T, b + self.future)
+            outs.append(self._rows(x[:, k0:k1], mask[:, k0:k1], a - k0, b - k0))
+        return torch.cat(outs, 1)
+
+    def _rows(self, x: torch.Tensor, mask: torch.Tensor, q0: int, q1: int) -> torch.Tensor:
         B, T, D = x.shape
-        q, k, v = self.qkv(x).view(B, T, 3, self.h, D // self.h).permute(2, 0, 3, 1, 4)
-        pos = torch.arange(T, device=x.device)
-        off = pos[None, :] - pos[:, None]  # (T, T): key - query
+        hd = D // self.h
+        q, k, v = self.qkv(x).view(B, T, 3, self.h, hd).permute(2, 0, 3, 1, 4)  # (B, H, T, hd)
+        q = q[:, :, q0:q1]
+        qpos = torch.arange(q0, q1, device=x.device)
+        kpos = torch.arange(T, device=x.device)
+        off = kpos[None, :] - qpos[:, None]  # (Q, T): key - query
         band = (off >= -self.past) & (off <= self.future)
-        bias = self.rel[:, (off + self.past).clamp(0, self.past + self.future)]  # (H, T, T)
-        allowed = band[None, None] & mask[:, None, None, :].bool()  # (B, 1, T, T)
+        bias = self.rel[:, (off + self.past).clamp(0, self.past + self.future)]  # (H, Q, T)
+        allowed = band[None, None] & mask[:, None, None, :].bool()  # (B, 1, Q, T)
         bias = bias[None].masked_fill(~allowed, float("-inf"))
         y = Fn.scaled_dot_product_attention(q, k, v, attn_mask=bias,
                                             dropout_p=self.drop if self.training else 0.0)
-        return self.out(y.transpose(1, 2).reshape(B, T, D))  # (B, T, d)
+        return self.out(y.transpose(1, 2).reshape(B, q1 - q0, D))  # (B, Q, d)
 
 
 class _DecoderLayer(nn.Module):
@@ -138,11 +157,13 @@ class _DecoderLayer(nn.Module):
                                 nn.Linear(cfg.d_ff, d))
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, h, mask, guide):  # h (B, T, d), guide (B, G, d)
-        h = h + self.drop(self.self_attn(self.n1(h), mask))
-        g, _ = self.guided(self.n2(h), guide, guide, need_weights=False)  # emotion-guided attention
-        h = h + self.drop(g)
-        return h + self.drop(self.ff(self.n3(h)))
+    def forward(self, h, mask, guide, q0: int = 0, q1: int | None = None):
+        """h (B, T, d), guide (B, G, d) -> the layer's output rows q0..q1-1 (B, Q, d)."""
+        q1 = h.shape[1] if q1 is None else q1
+        out = h[:, q0:q1] + self.drop(self.self_attn(self.n1(h), mask, q0, q1))
+        g, _ = self.guided(self.n2(out), guide, guide, need_weights=False)  # emotion-guided
+        out = out + self.drop(g)
+        return out + self.drop(self.ff(self.n3(out)))
 
 
 class Audio2BSNet(nn.Module):
@@ -192,14 +213,25 @@ class Audio2BSNet(nn.Module):
     def decode(self, content: torch.Tensor, mask: torch.Tensor, z: torch.Tensor,
                intensity: torch.Tensor, style: torch.Tensor) -> torch.Tensor:
         """content (B, T, d), z (B, d_e), intensity (B,), style (B,) long -> (B, T, 33)."""
-        B, d = content.shape[0], self.cfg.d_model
-        inten = intensity.to(content.dtype)[:, None]  # (B, 1)
-        guide = torch.cat([self.to_tokens(z).view(B, self.cfg.guide_tokens, d),
-                           self.intensity_tok(inten)[:, None], self.style_emb(style)[:, None]], 1)
-        h = content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
+        guide = self.guide(z, intensity, style)
+        h = self.decoder_input(content, z, intensity)
         for layer in self.layers:
             h = layer(h, mask, guide)
-        return torch.sigmoid(self.head(self.norm(h)))
+        return self.output(h)
+
+    def guide(self, z: torch.Tensor, intensity: torch.Tensor, style: torch.Tensor):
+        """The tokens the emotion-guided attention attends to: (B, guide_tokens + 2, d)."""
+        B, d = z.shape[0], self.cfg.d_model
+        inten = intensity.to(z.dtype)[:, None]  # (B, 1)
+        return torch.cat([self.to_tokens(z).view(B, self.cfg.guide_tokens, d),
+                          self.intensity_tok(inten)[:, None], self.style_emb(style)[:, None]], 1)
+
+    def decoder_input(self, content: torch.Tensor, z: torch.Tensor, intensity: torch.Tensor):
+        inten = intensity.to(z.dtype)[:, None]
+        return content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
+
+    def output(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.head(self.norm(h)))  # (B, T, 33)
 
     def forward(self, x, mask, intensity, style, label=None):
         """Whole-clip forward: emotion from the audio, or from `label` (B,) where >= 0."""

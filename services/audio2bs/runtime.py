@@ -125,12 +125,49 @@ class Audio2BS:
         return Stream(self, emotion, float(intensity), int(style), int(rate))
 
 
+class _Rows:
+    """Rows first..first+len-1 of a growing sequence, forgetting the oldest on request."""
+
+    def __init__(self, width: int):
+        import torch
+
+        self.data = torch.zeros(0, width)
+        self.first = 0
+
+    @property
+    def end(self) -> int:
+        return self.first + self.data.shape[0]
+
+    def append(self, rows) -> None:
+        import torch
+
+        self.data = torch.cat([self.data, rows]) if self.data.shape[0] else rows
+
+    def window(self, a: int, b: int):
+        if a < self.first:
+            raise RuntimeError(f"stream cache trimmed past row {a} (holds {self.first}..)")
+        return self.data[a - self.first:b - self.first]
+
+    def trim(self, keep_from: int) -> None:
+        if keep_from > self.first:
+            self.data = self.data[keep_from - self.first:]
+            self.first = keep_from
+
+
 class Stream:
     """Chunked inference with bounded look-ahead. `push(chunk)` returns the frames that became
     final (never revised later); `finish()` returns the rest. Frame k is final once the audio up
-    to k/30 s + `lookahead_s` has arrived."""
+    to k/30 s + `lookahead_s` has arrived.
+
+    Each stage (features, content encoder, each decoder layer) keeps its outputs and computes only
+    the rows that became final, over the window its receptive field needs, so a 100 ms chunk costs
+    a few new rows per stage rather than a re-run over the context. With `auto`, the emotion
+    vector is the running mean of the emotion features heard so far, taken when a row is computed.
+    """
 
     def __init__(self, model: Audio2BS, emotion: str, intensity: float, style: int, rate: int):
+        import torch
+
         if not 4000 <= rate <= 192000:
             raise F.AudioError(f"stream sample rate {rate} Hz is not speech audio (4-192 kHz)")
         self.m, self.emotion, self.intensity, self.style, self.rate = (model, emotion, intensity,
@@ -138,18 +175,23 @@ class Stream:
         cfg = model.cfg
         self.enc_past = sum(cfg.conv_kernel - 1 - f for f in cfg.enc_future)
         self.enc_future = sum(cfg.enc_future)
-        self.pcm = np.zeros(0, np.float32)  # all 16 kHz audio so far (trimmed from the left)
-        self.pcm_first = 0  # absolute index of self.pcm[0]
+        self.emo_past = cfg.enc_layers * (cfg.conv_kernel - 1)
+        self.pcm = np.zeros(0, np.float32)  # 16 kHz audio from absolute sample pcm_first on
+        self.pcm_first = 0
         self.mel = np.zeros((0, F.N_MELS), np.float32)  # mel frames from mel_first on
         self.mel_first = 0
-        self.n_mel = 0  # mel frames computed
-        self.emitted = 0  # blendshape frames returned
-        self.emo_sum = None
-        self.emo_count = 0
-        self.emo_done = 0  # feature frames whose emotion features are summed
+        self.n_mel = 0
+        self.feat = _Rows(cfg.feat_dim)  # normalised features per 30 fps frame
+        self.content = _Rows(cfg.d_model)
+        self.hidden = [_Rows(cfg.d_model) for _ in range(cfg.n_layers + 1)]  # decoder in + layers
+        self.emo_sum = torch.zeros(cfg.d_emotion)
+        self.emo_done = 0
+        self.emitted = 0
         self.finished = False
         self.samples_in = 0
         self.probabilities = np.full(len(EMOTIONS), 1.0 / len(EMOTIONS), np.float32)
+        self._tensors = (torch.tensor([float(intensity)]),
+                         torch.tensor([int(style) % model.n_styles]))
 
     @property
     def lookahead_s(self) -> float:
@@ -160,10 +202,6 @@ class Stream:
     @property
     def recognised(self) -> str:
         return self.emotion if self.emotion != AUTO else EMOTIONS[int(self.probabilities.argmax())]
-
-    def _features(self, k0: int, k1: int) -> np.ndarray:
-        """Normalised features of frames k0..k1-1 from the stored mel frames."""
-        return self.m._norm(F.stack(self.mel, np.arange(k0, k1), self.mel_first))
 
     def push(self, chunk: np.ndarray) -> np.ndarray:
         """Add audio (int16 or float, at the stream's rate); returns (n, 33) newly final frames."""
@@ -187,72 +225,91 @@ class Stream:
         self.finished = True
         return out
 
-    def _advance(self, final: bool) -> np.ndarray:
-        import torch
-
-        n_abs = self.pcm_first + len(self.pcm)  # absolute samples received
+    # -- stages ----------------------------------------------------------------------------
+    def _new_features(self, final: bool) -> None:
+        n_abs = self.pcm_first + len(self.pcm)
         if final:
-            k_total = F.num_frames(n_abs)
-            mel_avail = F.stack_indices(np.array([max(k_total - 1, 0)]))[0, -1] + 1
-        else:
-            # mel frame j is complete when its window (centre 160 j, +-200) has arrived
+            k_avail = F.num_frames(n_abs)
+            mel_avail = int(F.stack_indices(np.array([max(k_avail - 1, 0)]))[0, -1]) + 1
+        else:  # mel frame j is complete when its window (centre 160 j, +-200) has arrived
             mel_avail = max(0, (n_abs - F.WIN // 2) // F.HOP + 1)
-        if mel_avail > self.n_mel:  # compute the new mel frames on the absolute grid
+            k_avail = 0
+            last_mel = F.stack_indices(np.arange(self.feat.end, self.feat.end + 64))[:, -1]
+            k_avail = self.feat.end + int(np.sum(last_mel < mel_avail))
+        if mel_avail > self.n_mel:
             new = F.mel_frames_from(self.pcm, self.pcm_first, self.n_mel, mel_avail - self.n_mel)
             self.mel = np.concatenate([self.mel, new])
             self.n_mel = mel_avail
-        # feature frames whose stacked mel frames all exist
-        if final:
-            feat_avail = F.num_frames(n_abs)
-        else:
-            k = int(np.floor((self.n_mel - 1 - (F.STACK + F.STACK_OFFSET - 1) - 0.5) * F.FPS
-                             / 100.0)) + 1
-            while k > 0 and F.stack_indices(np.array([k - 1]))[0, -1] >= self.n_mel:
-                k -= 1
-            while F.stack_indices(np.array([k]))[0, -1] < self.n_mel:
-                k += 1
-            feat_avail = max(0, k)
-        ready = feat_avail if final else max(0, feat_avail - self.m.cfg.receptive_future)
-        if ready <= self.emitted and not (final and feat_avail > self.emo_done):
-            return np.zeros((0, NUM_BLENDSHAPES), np.float32)
-        # the window must cover the decoder's and content encoder's past for the first frame to
-        # emit, and the (causal) emotion encoder's past for the first new emotion frame
-        ctx = self.enc_past + self.m.dec_past + 2
-        emo_ctx = self.m.cfg.enc_layers * (self.m.cfg.conv_kernel - 1) + 2
-        w0 = max(0, min(self.emitted - ctx, self.emo_done - emo_ctx))
-        w1 = feat_avail
+        if k_avail > self.feat.end:
+            import torch
+
+            f = self.m._norm(F.stack(self.mel, np.arange(self.feat.end, k_avail),
+                                     self.mel_first)).astype(np.float32)
+            self.feat.append(torch.from_numpy(f))
+
+    def _stage(self, src: _Rows, dst: _Rows, past: int, future: int, final: bool, fn) -> None:
+        """Compute dst's newly final rows from src over the window they depend on."""
+        ready = src.end if final else src.end - future
+        if ready <= dst.end:
+            return
+        w0 = max(0, dst.end - past)
+        w1 = src.end if final else min(src.end, ready + future)
+        dst.append(fn(src.window(w0, w1), dst.end - w0, ready - w0))
+
+    def _advance(self, final: bool) -> np.ndarray:
+        import torch
+
+        net, cfg = self.m.net, self.m.cfg
+        self._new_features(final)
+        inten, style = self._tensors
         with self.m.lock, torch.no_grad():
-            xt = torch.from_numpy(self._features(w0, w1).astype(np.float32))[None]
-            mask = torch.ones(1, w1 - w0)
-            content = self.m.net.encode_content(xt, mask)
-            if self.emotion == AUTO and w1 > self.emo_done:
-                ef = self.m.net.emotion_frames(xt, mask, content)[0, self.emo_done - w0:]
-                s = ef.sum(0)
-                self.emo_sum = s if self.emo_sum is None else self.emo_sum + s
-                self.emo_count += ef.shape[0]
-                self.emo_done = w1
-                z = (self.emo_sum / max(self.emo_count, 1))[None]
-                self.probabilities = torch.softmax(self.m.net.classify(z), -1)[0].numpy()
-            elif self.emotion == AUTO:
-                z = (self.emo_sum / max(self.emo_count, 1))[None]
+            if self.feat.end > self.emo_done:  # emotion: causal, every available frame
+                w0 = max(0, self.emo_done - self.emo_past)
+                x = self.feat.window(w0, self.feat.end)[None]
+                if self.emotion == AUTO:
+                    mask = torch.ones(1, x.shape[1])
+                    content = None
+                    if net.emotion is None:  # one-encoder ablation: pooled from content
+                        content = net.encode_content(x, mask)
+                    ef = net.emotion_frames(x, mask, content)[0, self.emo_done - w0:]
+                    self.emo_sum = self.emo_sum + ef.sum(0)
+                self.emo_done = self.feat.end
+            if self.emotion == AUTO:
+                z = (self.emo_sum / max(self.emo_done, 1))[None]
+                self.probabilities = torch.softmax(net.classify(z), -1)[0].numpy()
             else:
-                self.emo_done = w1
                 z = self.m._z(self.emotion, None)
-            if ready > self.emitted:
-                y = self.m._decode_window(content, z, self.intensity, self.style)
-                out = y[self.emitted - w0:ready - w0].numpy().astype(np.float32)
-            else:
-                out = np.zeros((0, NUM_BLENDSHAPES), np.float32)
-        self.emitted = max(self.emitted, ready)
+            guide = net.guide(z, inten, style)
+
+            def conv(x, a, b):
+                return net.encode_content(x[None], torch.ones(1, x.shape[0]))[0, a:b]
+
+            self._stage(self.feat, self.content, self.enc_past, self.enc_future, final, conv)
+            self._stage(self.content, self.hidden[0], 0, 0, final,
+                        lambda x, a, b: net.decoder_input(x[None, a:b], z, inten)[0])
+            for li, layer in enumerate(net.layers):
+                def run(x, a, b, layer=layer):
+                    return layer(x[None], torch.ones(1, x.shape[0]), guide, a, b)[0]
+
+                self._stage(self.hidden[li], self.hidden[li + 1], cfg.attn_past,
+                            cfg.attn_future, final, run)
+            top = self.hidden[-1]
+            out = net.output(top.window(self.emitted, top.end)[None])[0].numpy()
+        self.emitted = top.end
         self._trim()
-        return out
+        return out.astype(np.float32)
 
     def _trim(self) -> None:
-        """Forget audio and mel frames no future window needs."""
-        emo_ctx = self.m.cfg.enc_layers * (self.m.cfg.conv_kernel - 1) + 2
-        keep_from_frame = max(0, min(self.emitted - self.enc_past - self.m.dec_past - 8,
-                                     self.emo_done - emo_ctx - 6))
-        keep_mel = max(0, int(F.stack_indices(np.array([keep_from_frame]))[0, 0]))
+        """Forget what no future row needs."""
+        cfg = self.m.cfg
+        keep = {id(self.feat): min(self.content.end - self.enc_past, self.emo_done - self.emo_past),
+                id(self.content): self.hidden[0].end}
+        for li in range(cfg.n_layers):
+            keep[id(self.hidden[li])] = self.hidden[li + 1].end - cfg.attn_past
+        keep[id(self.hidden[-1])] = self.emitted
+        for rows in (self.feat, self.content, *self.hidden):
+            rows.trim(max(0, keep[id(rows)] - 2))
+        keep_mel = max(0, int(F.stack_indices(np.array([self.feat.end]))[0, 0]) - 1)
         if keep_mel > self.mel_first:
             self.mel = self.mel[keep_mel - self.mel_first:]
             self.mel_first = keep_mel

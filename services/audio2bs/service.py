@@ -79,8 +79,7 @@ class Audio2BSService(Service):
             if msg.seq != 0:
                 log.warning("stream %s: first chunk seen has seq %d; starting from it",
                             msg.stream_id, msg.seq)
-            emotion = msg.emotion or self.config.default_emotion
-            st = _StreamState(self.model.stream(emotion, msg.intensity, msg.style,
+            st = _StreamState(self.model.stream(msg.emotion, msg.intensity, msg.style,
                                                 msg.sample_rate),
                               msg.seq, msg.t0_ns or now_ns(), time.monotonic())
             with self._streams_lock:

@@ -80,3 +80,44 @@ def test_outputs_are_33_coefficients_in_unit_range():
                         torch.zeros(2, dtype=torch.long), torch.tensor([-1, 3]))
     assert y.shape == (2, 50, 33) and logits.shape == (2, 7)
     assert float(y.min()) >= 0 and float(y.max()) <= 1
+
+
+def _random_runtime():
+    from services.audio2bs.runtime import Audio2BS
+
+    torch.manual_seed(1)
+    return Audio2BS(Audio2BSNet(ModelConfig()), np.full(F.FEAT_DIM, -8.0), np.full(F.FEAT_DIM, 4.0))
+
+
+@pytest.mark.parametrize("chunk", [160, 1600, 4321])
+def test_stream_output_equals_whole_clip_output_for_any_chunking(chunk):
+    """An architectural property (bounded receptive field), so an untrained network shows it."""
+    m = _random_runtime()
+    x = np.random.default_rng(2).normal(0, 0.2, 16000 * 3).astype(np.float32)
+    whole = m.utterance(x, 16000, emotion="sad", intensity=0.7, style=3).frames
+    st = m.stream(emotion="sad", intensity=0.7, style=3)
+    parts = [st.push(x[i:i + chunk]) for i in range(0, len(x), chunk)] + [st.finish()]
+    np.testing.assert_allclose(np.concatenate(parts), whole, atol=2e-5)
+
+
+def test_long_clips_decode_in_blocks_identical_to_one_pass():
+    m = _random_runtime()
+    x = np.random.default_rng(3).normal(0, 0.2, 16000 * 40).astype(np.float32)
+    blocked = m.utterance(x, 16000, emotion="happy").frames  # 1200 frames, blocks of 512
+    feats = torch.from_numpy(m._norm(F.clip_features(x)).astype(np.float32))[None]
+    with torch.no_grad():
+        one, _ = m.net(feats, torch.ones(1, feats.shape[1]), torch.ones(1),
+                       torch.zeros(1, dtype=torch.long), torch.tensor([1]))
+    np.testing.assert_allclose(blocked, one[0].numpy(), atol=2e-5)
+
+
+def test_service_config_refuses_bad_settings_with_the_fix(tmp_path):
+    from services.audio2bs.config import Audio2BSConfig
+
+    ck = tmp_path / "a.pt"
+    ck.write_bytes(b"x")
+    assert Audio2BSConfig(checkpoint=str(ck)).threads == 1
+    with pytest.raises(ValueError, match="morpheus train audio2bs"):
+        Audio2BSConfig(checkpoint=str(tmp_path / "missing.pt"))
+    with pytest.raises(ValueError, match="max_seconds"):
+        Audio2BSConfig(checkpoint=str(ck), max_seconds=0)
