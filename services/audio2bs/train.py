@@ -334,9 +334,11 @@ def validate(net, sampler: PairSampler, cfg: TrainConfig, batches: int = 4) -> d
 
 
 def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
-          resume: bool = False, progress: bool = True, out: Path | None = None) -> dict:
+          resume: bool = False, progress: bool = True, out: Path | None = None,
+          stop_after: int | None = None) -> dict:
     """Train; checkpoints to run_dir/last.pt every `checkpoint_every` steps (resumable), the
-    final model to `out` (and run_dir/final.pt). Returns the history and final figures."""
+    final model to `out` (and run_dir/final.pt). `stop_after` ends the session at that step
+    with a resumable last.pt (a time-boxed run). Returns the history and final figures."""
     import torch
     from tqdm import tqdm
 
@@ -371,7 +373,8 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
                disable=not progress, unit="step")
     t_start = time.monotonic()
     running: dict[str, float] = {}
-    while step < cfg.steps:
+    end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
+    while step < end:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg)
         out_ = losses(net, sampler.batch(), cfg)
@@ -391,11 +394,14 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
                             "train": {k: round(v, 6) for k, v in running.items()},
                             "val": {k: round(v, 6) for k, v in val.items()},
                             "elapsed_s": round(time.monotonic() - t_start, 1)})
-        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+        if step % cfg.checkpoint_every == 0 or step == end:
             save_checkpoint(last, net, cfg, mean, std, step, history, optimizer=opt,
                             rng_state={"numpy": rng.bit_generator.state,
                                        "torch": torch.get_rng_state()})
     bar.close()
+    if step < cfg.steps:
+        return {"history": history, "step": step, "checkpoint": str(last),
+                "parameters": count_parameters(net)}
     net.eval()
     final = run_dir / "final.pt"
     extra = {"parameters": count_parameters(net), "ablation": cfg.ablation}

@@ -1,0 +1,59 @@
+"""Training on a tiny synthesized corpus: it learns, and a resumed run equals an unbroken one."""
+import numpy as np
+import pytest
+import torch
+
+from services.audio2bs.corpus import CorpusConfig, build_corpus, load_split
+from services.audio2bs.model import ModelConfig
+from services.audio2bs.train import TrainConfig, load_checkpoint, train
+
+TINY = ModelConfig(d_model=32, d_emotion=16, n_heads=2, d_ff=64, attn_past=8)
+
+
+@pytest.fixture(scope="module")
+def tiny_corpus(tmp_path_factory):
+    cfg = CorpusConfig(train_sentences=3, test_sentences=1, train_voices=("en-us+m1", "en+f1"),
+                       test_voices=("en-us+m7",), emotions=("neutral", "happy", "sad"), workers=1)
+    paths = build_corpus(tmp_path_factory.mktemp("corpus"), cfg, progress=False)
+    return load_split(paths["train"]), load_split(paths["test"])
+
+
+def _cfg(**kw):
+    return TrainConfig(**{"steps": 40, "batch_pairs": 4, "eval_every": 10,
+                          "checkpoint_every": 10, "warmup": 5, "model": TINY, **kw})
+
+
+def test_training_reduces_the_reconstruction_losses(tiny_corpus, tmp_path):
+    tr, te = tiny_corpus
+    r = train(tr, te, _cfg(), tmp_path / "run", progress=False, out=tmp_path / "m.pt")
+    h = r["history"]
+    assert h[-1]["train"]["self"] < 0.6 * h[0]["train"]["self"]
+    assert h[-1]["train"]["cross"] < 0.6 * h[0]["train"]["cross"]
+    ck = load_checkpoint(tmp_path / "m.pt")
+    assert ck["step"] == 40 and ck["model_config"]["d_model"] == 32 and ck["history"] == h
+
+
+def test_a_resumed_run_ends_where_an_unbroken_run_ends(tiny_corpus, tmp_path):
+    tr, te = tiny_corpus
+    cfg = _cfg(steps=12, eval_every=4, checkpoint_every=4)
+    a = train(tr, te, cfg, tmp_path / "a", progress=False)
+    part = train(tr, te, cfg, tmp_path / "b", progress=False, stop_after=8)
+    assert part["step"] == 8 and not (tmp_path / "b" / "final.pt").exists()
+    b = train(tr, te, cfg, tmp_path / "b", progress=False, resume=True)
+    assert b["step"] == 12
+    wa = load_checkpoint(tmp_path / "a" / "final.pt")["state_dict"]
+    wb = load_checkpoint(tmp_path / "b" / "final.pt")["state_dict"]
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="another config"):
+        train(tr, te, _cfg(steps=13), tmp_path / "b", progress=False, resume=True)
+
+
+def test_ablations_train_the_same_way(tiny_corpus, tmp_path):
+    tr, te = tiny_corpus
+    for ab in ("no_dtw", "one_encoder"):
+        r = train(tr, te, _cfg(steps=4, eval_every=4, ablation=ab), tmp_path / ab,
+                  progress=False)
+        ck = load_checkpoint(tmp_path / ab / "final.pt")
+        assert ck["ablation"] == ab and np.isfinite(r["history"][-1]["train"]["total"])
+    assert load_checkpoint(tmp_path / "one_encoder" / "final.pt")["model_config"]["one_encoder"]
