@@ -1,7 +1,8 @@
 """Servo-board drivers over a serial port, behind one small interface.
 
-A driver owns one open port (anything with pyserial's `write`, `read`, `in_waiting`,
-`reset_input_buffer` and `close`) and turns raw command units per channel into the board's bytes.
+A driver talks to one board over a `SerialLine`: an open port (anything with pyserial's `write`,
+`read`, `in_waiting`, `reset_input_buffer` and `close`) that boards on a daisy chain share. It turns
+raw command units per channel into the board's bytes.
 Vendor differences are data in `protocol.py`; the drivers only decide what to send when.
 """
 from __future__ import annotations
@@ -71,6 +72,7 @@ class ServoDriver(ABC):
         self.frames_sent = 0
         self._pending_query = False
         self._reply = bytearray()
+        self._closed = False
 
     # -- what every board does -------------------------------------------------------------
     @abstractmethod
@@ -189,7 +191,9 @@ class ServoDriver(ABC):
         return True
 
     def close(self) -> None:
-        self._pending_query = False
+        if self._closed:
+            return
+        self._closed, self._pending_query = True, False
         self.line.release(self)
 
 
