@@ -87,11 +87,8 @@ def make_plan(spec: RobotSpec, n: int, seed: int = 0, mix: PlanMix = PlanMix()) 
             kinds.append(f"sweep:{mid}")
     rows, kinds = rows[:max(0, n - n_neutral)], kinds[:max(0, n - n_neutral)]
     left = n - n_neutral - len(rows)
-    n_region = int(round(left * mix.region / max(1e-9, 1 - mix.neutral - mix.sweep_share_max)))
-    n_region = min(n_region, left)
-    n_sparse = min(int(round(left * mix.sparse_cross / max(1e-9, 1 - mix.neutral
-                                                           - mix.sweep_share_max))),
-                   left - n_region)
+    n_region = min(int(round(n * mix.region)), left)
+    n_sparse = min(int(round(n * mix.sparse_cross)), left - n_region)
     modules = sorted({mm.module for mm in spec.expression_motors})
     for _ in range(n_region):
         mod = modules[rng.integers(len(modules))]
