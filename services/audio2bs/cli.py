@@ -33,7 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     inf.add_argument("--format", default=None, choices=("csv", "npy"),
                      help="default: from the --out suffix")
     inf.add_argument("--checkpoint", type=Path, default=None)
-    inf.add_argument("--max-seconds", type=float, default=4 * 3600.0)
+    inf.add_argument("--max-seconds", type=float, default=24 * 3600.0,
+                     help="refuse longer audio")
+    inf.add_argument("--stream-over", type=float, default=600.0,
+                     help="files longer than this (s) are read and decoded in blocks (bounded "
+                          "memory; emotion `auto` is then the running estimate)")
     inf.add_argument("--threads", type=int, default=2)
 
 
@@ -49,6 +53,42 @@ def read_audio(path: Path):
     return data, int(rate)
 
 
+def audio_seconds(path: Path) -> float:
+    import soundfile as sf
+
+    if not path.exists():
+        raise FileNotFoundError(f"no audio file at {path}")
+    try:
+        info = sf.info(str(path))
+    except (RuntimeError, sf.LibsndfileError) as e:
+        raise ValueError(f"cannot read {path} as audio ({e}); convert it to a wav file") from e
+    return info.frames / max(info.samplerate, 1)
+
+
+def infer_in_blocks(model, args: argparse.Namespace, block_s: float = 20.0):
+    """Decode a long file through the streaming runner, reading it 20 s at a time."""
+    import numpy as np
+    import soundfile as sf
+    from tqdm import tqdm
+
+    from services.audio2bs.features import AudioError
+
+    info = sf.info(str(args.wav))
+    if info.frames / info.samplerate > args.max_seconds:
+        raise AudioError(f"{args.wav} is {info.frames / info.samplerate:.0f} s long, over "
+                         f"--max-seconds {args.max_seconds:.0f}; split it or raise the limit")
+    st = model.stream(args.emotion, args.intensity, args.style, info.samplerate)
+    block = int(block_s * info.samplerate)
+    out = []
+    with tqdm(total=info.frames / info.samplerate, unit="s", desc="infer") as bar:
+        for chunk in sf.blocks(str(args.wav), blocksize=block, dtype="float32",
+                               always_2d=False):
+            out.append(st.push(chunk))
+            bar.update(len(chunk) / info.samplerate)
+    out.append(st.finish())
+    return np.concatenate(out), st.recognised
+
+
 def infer(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -56,14 +96,18 @@ def infer(args: argparse.Namespace) -> int:
     from shared.blendshapes import ARKIT_52, BLENDSHAPES, to_arkit
 
     fmt = args.format or ("npy" if args.out.suffix == ".npy" else "csv")
-    pcm, rate = read_audio(args.wav)
     model = Audio2BS.load(args.checkpoint or DEFAULT_CHECKPOINT, max_seconds=args.max_seconds,
                           threads=args.threads)
-    r = model.utterance(pcm, rate, emotion=args.emotion, intensity=args.intensity,
-                        style=args.style)
-    for w in r.warnings:
-        print(f"audio2bs infer: warning: {w}", file=sys.stderr)
-    frames, names = r.frames, BLENDSHAPES
+    if audio_seconds(args.wav) > args.stream_over:
+        frames, emotion = infer_in_blocks(model, args)
+    else:
+        pcm, rate = read_audio(args.wav)
+        r = model.utterance(pcm, rate, emotion=args.emotion, intensity=args.intensity,
+                            style=args.style)
+        for w in r.warnings:
+            print(f"audio2bs infer: warning: {w}", file=sys.stderr)
+        frames, emotion = r.frames, r.emotion
+    names = BLENDSHAPES
     if args.layout == "arkit52":
         frames, names = to_arkit(frames), ARKIT_52
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -73,7 +117,7 @@ def infer(args: argparse.Namespace) -> int:
         np.savetxt(args.out, frames, delimiter=",", fmt="%.5f", header=",".join(names),
                    comments="")
     print(json.dumps({"out": str(args.out), "frames": len(frames), "fps": 30.0,
-                      "emotion": r.emotion, "columns": len(names)}))
+                      "emotion": emotion, "columns": len(names)}))
     return 0
 
 

@@ -121,3 +121,21 @@ def test_service_config_refuses_bad_settings_with_the_fix(tmp_path):
         Audio2BSConfig(checkpoint=str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="max_seconds"):
         Audio2BSConfig(checkpoint=str(ck), max_seconds=0)
+
+
+def test_long_files_are_inferred_in_blocks_like_the_whole_clip(tmp_path, monkeypatch):
+    import argparse
+
+    import soundfile as sf
+
+    from services.audio2bs.cli import infer_in_blocks
+
+    m = _random_runtime()
+    x = np.random.default_rng(4).normal(0, 0.2, 16000 * 50).astype(np.float32)
+    sf.write(tmp_path / "long.wav", x, 16000, subtype="FLOAT")
+    args = argparse.Namespace(wav=tmp_path / "long.wav", emotion="fear", intensity=1.0, style=0,
+                              max_seconds=3600.0)
+    frames, emotion = infer_in_blocks(m, args, block_s=7.0)
+    whole = m.utterance(x, 16000, emotion="fear").frames
+    assert emotion == "fear"
+    np.testing.assert_allclose(frames, whole, atol=2e-5)
