@@ -50,9 +50,10 @@ def start_service(args: argparse.Namespace, make: Callable[[RobotSpec, Any, Any]
     return 0
 
 
-def service_main(name: str, add_arguments: Callable, run: Callable, argv=None) -> int:
+def service_main(name: str, add_arguments: Callable, run: Callable, argv=None,
+                 module: str | None = None) -> int:
     """Body of a service's `__main__`: same flags as `morpheus <name>`."""
-    p = argparse.ArgumentParser(prog=f"python -m services.{name}")
+    p = argparse.ArgumentParser(prog=f"python -m {module or f'services.{name}'}")
     p.add_argument("--log-level", default="INFO")
     add_arguments(p)
     args = p.parse_args(argv)

@@ -78,4 +78,4 @@ def run(args) -> int:
 if __name__ == "__main__":
     from shared.service_cli import service_main
 
-    raise SystemExit(service_main("recorder", add_arguments, run))
+    raise SystemExit(service_main("recorder", add_arguments, run, module="shared.commands.record"))

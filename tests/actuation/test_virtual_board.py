@@ -47,10 +47,15 @@ def test_servo_speed_limit_makes_a_big_step_take_time(head):
         assert wait_for(lambda: board.targets_raw()[3] == 0 and board.settled())
         t = time.monotonic()
         port.write(c.set_target(3, p.quarter_us(board.board, 2000)))
-        time.sleep(0.1)
-        mid = board.positions_raw()[3]
-        assert 50 < mid < 1950  # on its way: ~5000 us/s at most
-        assert wait_for(board.settled)
+        samples = []  # (seconds since the command, position): the path it takes
+        while not (board.settled() and board.positions_raw()[3] > 1990):
+            samples.append((time.monotonic() - t, board.positions_raw()[3]))
+            assert samples[-1][0] < 5, "the servo never got there"
+            time.sleep(0.01)
+        # Never faster than its speed limit (~5000 units/s, margin for the first-order lag),
+        # whatever the load on this machine does to the polling.
+        assert all(pos <= 6000 * dt + 60 for dt, pos in samples)
+        assert any(50 < pos < 1950 for _, pos in samples)  # seen on its way
         assert time.monotonic() - t > 0.3
 
 
