@@ -10,6 +10,16 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def _save(fig, title: str, out: str, what: str) -> int:
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    print(f"{what} -> {path}")
+    return 0
+
+
 def _sweeps_args(p) -> None:
     p.add_argument("--dataset", default=None,
                    help="use this babbling dataset's sweep rows (default: render the twin)")
@@ -107,14 +117,9 @@ def _sweeps_run(args) -> int:
     axes[0, 0].set_ylabel("px from rest", fontsize=7)
     axes[-1, 0].set_xlabel("|command - rest|", fontsize=7)
     src = args.dataset or f"twin {args.identity} seed {args.seed}"
-    fig.suptitle(f"Single-motor sweeps seen by MediaPipe ({src}): solid = the motor's region "
-                 f"(12 most-moved landmarks), dashed = far regions", fontsize=9)
-    fig.tight_layout()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    print(f"sweeps of {n} motors -> {out}")
-    return 0
+    return _save(fig, f"Single-motor sweeps seen by MediaPipe ({src}): solid = the motor's "
+                      f"region (12 most-moved landmarks), dashed = far regions", args.out,
+                 f"sweeps of {n} motors")
 
 
 def _poses_args(p) -> None:
@@ -168,14 +173,8 @@ def _poses_run(args) -> int:
         if d.face_present:
             ax.scatter(d.xy_px[:, 0], d.xy_px[:, 1], s=1.5, c="lime", linewidths=0)
         ax.set_title(f"{title}{'' if d.face_present else ' (no face found)'}", fontsize=8)
-    fig.suptitle(f"Twin {args.identity} (seed {args.seed}): rest and babbling poses, MediaPipe "
-                 f"landmarks in green", fontsize=9)
-    fig.tight_layout()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    print(f"{k} poses -> {out}")
-    return 0
+    return _save(fig, f"Twin {args.identity} (seed {args.seed}): rest and babbling poses, "
+                      f"MediaPipe landmarks in green", args.out, f"{k} poses")
 
 
 PLOTS = {
