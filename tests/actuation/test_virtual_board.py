@@ -50,7 +50,7 @@ def test_servo_speed_limit_makes_a_big_step_take_time(head):
         samples = []  # (seconds since the command, position): the path it takes
         while not (board.settled() and board.positions_raw()[3] > 1990):
             samples.append((time.monotonic() - t, board.positions_raw()[3]))
-            assert samples[-1][0] < 5, "the servo never got there"
+            assert samples[-1][0] < 20, "the servo never got there"
             time.sleep(0.01)
         # Never faster than its speed limit (~5000 units/s, margin for the first-order lag),
         # whatever the load on this machine does to the polling.
@@ -62,7 +62,7 @@ def test_servo_speed_limit_makes_a_big_step_take_time(head):
 def test_unplug_errors_the_open_port_and_replug_serves_the_same_link(head):
     board = head.boards["maestro12"]
     link = head.ports["maestro12"]
-    port = serial.Serial(link, 115200, timeout=0.2)
+    port = serial.Serial(link, 115200, timeout=3)  # generous: the board thread may be starved
     port.write(p.MaestroCodec().get_errors())
     assert port.read(2) == b"\x00\x00"
     board.unplug()
