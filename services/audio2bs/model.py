@@ -115,11 +115,12 @@ class _BandSelfAttention(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor, q0: int = 0,
                 q1: int | None = None) -> torch.Tensor:
         """Outputs for query rows q0..q1-1 of x (B, T, d), keys over all of x -> (B, q1-q0, d).
-        Long inputs are processed in query blocks whose keys are only the band they need."""
+        Long inputs at inference are processed in query blocks whose keys are only the band they
+        need (the same numbers, far less work); training keeps one block."""
         T = x.shape[1]
         q1 = T if q1 is None else q1
         block = 64
-        if q1 - q0 <= block:
+        if self.training or q1 - q0 <= block:
             return self._rows(x, mask, q0, q1)
         outs = []
         for a in range(q0, q1, block):

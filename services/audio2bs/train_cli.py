@@ -28,6 +28,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--resume", action="store_true", help="continue from the run's last.pt")
+    p.add_argument("--stop-after", type=int, default=None, metavar="STEP",
+                   help="time-boxed run: stop at this step of the schedule and ship that model")
     p.add_argument("--out", type=Path, default=None,
                    help="where the final checkpoint goes (default: models/audio2bs/)")
     p.add_argument("--corpus-only", action="store_true", help="build the corpus and stop")
@@ -63,12 +65,32 @@ def run_train(args: argparse.Namespace) -> int:
         out = args.out if (args.out and len(ablations) == 1) else CHECKPOINTS[ab]
         name = "full" if ab == "none" else ab
         r = train(tr, te, cfg, args.runs / name, resume=args.resume,
-                  progress=not args.no_progress, out=out)
+                  progress=not args.no_progress, out=out, stop_after=args.stop_after)
+        if r["step"] < cfg.steps:  # time-boxed: ship the model at the step reached
+            ship_partial(Path(r["checkpoint"]), out)
+            r["checkpoint"] = str(out)
         last = r["history"][-1] if r["history"] else {}
         results[name] = {"checkpoint": r["checkpoint"], "steps": r["step"],
                          "parameters": r["parameters"], "val": last.get("val", {})}
     print(json.dumps(results))
     return 0
+
+
+def ship_partial(last: Path, out: Path) -> None:
+    """A run's last.pt without the optimizer and RNG state, as a shipped checkpoint."""
+    import torch
+
+    from services.audio2bs.model import count_parameters
+    from services.audio2bs.train import build_net, load_checkpoint
+
+    ck = load_checkpoint(last)
+    ck.pop("optimizer", None)
+    ck.pop("rng_state", None)
+    ck["parameters"] = count_parameters(build_net(ck))
+    ck["ablation"] = ck["train_config"]["ablation"]
+    ck["time_boxed"] = {"stopped_at": ck["step"], "of": ck["train_config"]["steps"]}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(ck, out)
 
 
 def add_eval_arguments(p: argparse.ArgumentParser) -> None:
