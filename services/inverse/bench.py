@@ -6,9 +6,11 @@
 3. Closed loop on the twin: held-out reachable targets (landmarks the twin produced from known
    commands, as MediaPipe saw them) are solved, the commands are sent to the twin's face and
    camera, MediaPipe observes the rendered frame, and the achieved error (mm, dataset calibration)
-   is reported per region, with the rest pose as the do-nothing baseline. (a) descends straight onto the landmarks; (b) gets the blendshape
+   is reported per region, with the rest pose (doing nothing) and the true commands (the same
+   pose observed again: the detector's own noise) as bounds. (a) descends straight onto the landmarks; (b) gets the blendshape
    coefficients that best explain the target (bounded least squares on the retargeted rig), and
-   (b) + refine then descends a few steps onto the landmarks.
+   (b) + refine then descends a few steps onto the landmarks. The same three are also scored on
+   virtual targets (sampled blendshape vectors retargeted onto the head): the service's own case.
 
 The twin is used here, by the benchmark only; the service never imports it.
 The last line is one JSON object with exactly the keys of `KEYS`.
@@ -37,8 +39,10 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=300, help="frames timed per solver")
     p.add_argument("--targets", type=int, default=40, help="closed-loop held-out targets")
     p.add_argument("--twin-seed", type=int, default=0, help="seed of the twin head that babbled")
-    p.add_argument("--static", action="store_true",
-                   help="observe with MediaPipe's per-image detection instead of its tracker")
+    p.add_argument("--tracking", action="store_true",
+                   help="observe with MediaPipe's tracker instead of per-image detection")
+    p.add_argument("--hold-frames", type=int, default=3,
+                   help="with --tracking: frames of each held pose given to the tracker")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="inverse service setting (steps, lr, smooth, refine_steps, ...)")
     p.add_argument("--out", type=Path, default=None, help="also write the report JSON here")
@@ -71,70 +75,176 @@ def time_solvers(core, frames: np.ndarray) -> dict[str, dict[str, float]]:
     return out
 
 
+def service_latency(spec, core, n: int = 150, fps: float = 30.0) -> dict[str, float]:
+    """The service itself (in a thread, with its own client session) behind a real in-process
+    router: frames published at `fps`, motor frames received; latency put -> receive, and the
+    same path through the router with no service (an echo of the raw bytes) as the baseline."""
+    import socket
+    import threading
+
+    from shared.keys import Keys
+    from shared.messages import BlendshapeFrame, MotorFrame
+    from shared.zenoh_config import ZenohConfig, open_session
+    from services.inverse.service import InverseService
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    keys = Keys(spec.robot_id)
+    frames = blendshape_sequence(n, seed=5, fps=fps)
+    router = open_session(ZenohConfig.router(endpoint))
+    try:
+        svc = InverseService(spec, ZenohConfig.client(endpoint), core.cfg, core=core)
+        th = threading.Thread(target=svc.run, name="inverse-bench", daemon=True)
+        th.start()
+        with open_session(ZenohConfig.client(endpoint)) as client:
+            deadline = time.monotonic() + 20
+            while not any(r.ok is not None for r in
+                          client.liveliness().get(keys.alive("inverse"), timeout=0.5)):
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the inverse service did not come alive within 20 s")
+            results = {}
+            for label, key in (("service", keys.motors), ("router_only", keys.blendshapes)):
+                got: dict[int, float] = {}
+                done = threading.Event()
+
+                def on(sample, got=got, done=done, label=label):
+                    t = time.perf_counter()
+                    schema = MotorFrame if label == "service" else BlendshapeFrame
+                    idx = schema.decode(sample.payload.to_bytes()).frame_index
+                    got[idx] = t
+                    if len(got) == n:
+                        done.set()
+
+                sub = client.declare_subscriber(key, on)
+                time.sleep(0.3)
+                sent = {}
+                t_start = time.perf_counter()
+                for k, c in enumerate(frames):
+                    sent[k] = time.perf_counter()
+                    client.put(keys.blendshapes, BlendshapeFrame(f"bench-{label}", k, c,
+                                                                 fps=fps).encode())
+                    time.sleep(max(0.0, t_start + (k + 1) / fps - time.perf_counter()))
+                done.wait(10)
+                sub.undeclare()
+                lat = np.array([(got[k] - sent[k]) * 1e3 for k in got])
+                results[label] = {"p50_ms": float(np.median(lat)),
+                                  "p99_ms": float(np.percentile(lat, 99)),
+                                  "received": len(got), "sent": n}
+        svc.stop()
+        th.join(5)
+    finally:
+        router.close()
+    results["added_ms_p50"] = results["service"]["p50_ms"] - results["router_only"]["p50_ms"]
+    return results
+
+
 class TwinObserver:
     """Commands -> the twin's rendered face -> MediaPipe landmarks in mm (dataset frame)."""
 
     def __init__(self, spec, identity: str, seed: int, size: int, mm_per_px: float,
-                 tracking: bool = True):
+                 tracking: bool = False, hold_frames: int = 3):
         from services.vision.core import FaceMeshDetector
         from twin.face import TwinFace
 
         self.spec = spec
         self.face = TwinFace(spec, identity=identity, seed=seed, size=size)
-        # Tracking mode, as the babbling camera ran: measured here, MediaPipe's tracker puts the
-        # same frame ~1 mm (jaw 1.6 mm) away from a fresh detection, so targets, data and
-        # observations must all come through the same mode.
+        # Per-image detection by default, as the babbling dataset was collected. Measured here,
+        # MediaPipe's tracker puts the same frame ~1 mm (jaw 1.6 mm) away from a fresh detection,
+        # so targets, data and observations must all come through the same mode.
         self.detector = FaceMeshDetector(static_image_mode=not tracking)
         self.mm_per_px = mm_per_px
+        # The head holds each pose while the camera runs: the tracker sees the frame this many
+        # times and the last detection counts (its ROI catches up with a sudden pose change).
+        self.hold_frames = hold_frames if tracking else 1
         self.cols = [spec.motor_ids.index(i) for i in spec.expression_ids]
 
     def observe_mm(self, u: np.ndarray) -> np.ndarray | None:
         raw = self.face.rest_raw.copy()
         raw[self.cols] = self.spec.to_raw(self.spec.expression_ids, u)
-        det = self.detector.detect(self.face.render(raw))
+        frame = self.face.render(raw)
+        for _ in range(self.hold_frames):
+            det = self.detector.detect(frame)
         return det.xy_px.astype(np.float64) * self.mm_per_px if det.face_present else None
 
     def close(self) -> None:
         self.detector.close()
 
 
-def closed_loop(core, held, observer, n_targets: int, seed: int = 0) -> dict:
-    """Per solver: mean achieved error per region over held-out reachable targets (mm)."""
-    from tqdm import tqdm
+def _rest_observed(core, observer) -> np.ndarray:
+    # Targets are displacements from the rest face seen through this same camera path (as the
+    # service's are from the robot's neutral), so a constant offset between the babbling session
+    # and this one does not read as an expression to reproduce.
+    return np.mean([observer.observe_mm(core.u_neutral[0].numpy()) for _ in range(3)], axis=0)
 
+
+def _score(observer, cases) -> dict:
+    """cases: (target (468, 2) mm, {solver: commands}) -> per solver, mean error per region."""
     from shared.face_regions import region_errors_mm
 
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(held), size=min(n_targets, len(held)), replace=False)
-    neutral = core.selfmodel.neutral_mm.numpy().astype(np.float64)
-    u_rest = core.u_neutral[0].numpy()
-    rows = {k: [] for k in ("optimize", "amortized", "refined", "rest_pose")}
-    missed = {k: 0 for k in rows}
-    for i in tqdm(pick, desc="closed loop", unit="target"):
-        # The target: the twin at held-out commands, as MediaPipe sees it through the same
-        # render path as the solutions (the dataset's own frames were taken while servos settled).
-        target = observer.observe_mm(held.commands[i])
-        if target is None:
-            continue
-        disp = target - neutral
-        c = core.retarget.fit_coeffs(disp)
-        core.reset()
-        sol = {"optimize": core.solve_target(disp, init=u_rest),
-               "amortized": core.amortized(c)}
-        sol["refined"] = core.solve_target(disp, init=sol["amortized"],
-                                           steps=core.cfg.refine_steps)
-        sol["rest_pose"] = u_rest  # the ceiling: doing nothing
-        for k, u in sol.items():
+    rows: dict[str, list] = {}
+    missed: dict[str, int] = {}
+    for target, sols in cases:
+        for k, u in sols.items():
             seen = observer.observe_mm(np.clip(u, 0, 1))
-            if seen is None:
-                missed[k] += 1
-                continue
-            rows[k].append(region_errors_mm(seen, target))
+            rows.setdefault(k, [])
+            missed[k] = missed.get(k, 0) + (seen is None)
+            if seen is not None:
+                rows[k].append(region_errors_mm(seen, target))
     out = {}
     for k, errs in rows.items():
         out[k] = {r: float(np.mean([e[r] for e in errs])) for r in errs[0]} if errs else {}
         out[k]["no_face"] = missed[k]
     return out
+
+
+def closed_loop(core, held, observer, n_targets: int, seed: int = 0) -> dict:
+    """Held-out reachable targets: the twin at held-out commands, seen through the same render
+    and detector path as the solutions. Per solver: mean achieved error per region (mm)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(held), size=min(n_targets, len(held)), replace=False)
+    u_rest = core.u_neutral[0].numpy()
+    neutral = _rest_observed(core, observer)
+    cases = []
+    for i in tqdm(pick, desc="closed loop (reachable)", unit="target"):
+        target = observer.observe_mm(held.commands[i])
+        if target is None:
+            continue
+        disp = target - neutral
+        c = core.retarget.fit_coeffs(disp)  # (b) speaks blendshapes: the best-fitting ones
+        core.reset()
+        sol = {"optimize": core.solve_target(disp, init=u_rest), "amortized": core.amortized(c)}
+        sol["refined"] = core.solve_target(disp, init=sol["amortized"],
+                                           steps=core.cfg.refine_steps)
+        sol["true_commands"] = held.commands[i]  # the floor: the same pose observed again
+        sol["rest_pose"] = u_rest  # the ceiling: doing nothing
+        cases.append((target, sol))
+    return _score(observer, cases)
+
+
+def closed_loop_virtual(core, observer, n_targets: int, seed: int = 1) -> dict:
+    """The service's own case: sampled blendshape vectors, retargeted onto the observed rest face
+    (mostly not exactly reachable by the head); per solver, achieved error per region (mm)."""
+    import torch
+    from tqdm import tqdm
+
+    from services.inverse.solvers import sample_coeffs
+
+    coeffs = sample_coeffs(n_targets, 0.25, torch.Generator().manual_seed(seed)).numpy()
+    u_rest = core.u_neutral[0].numpy()
+    neutral = _rest_observed(core, observer)
+    cases = []
+    for c in tqdm(coeffs, desc="closed loop (virtual)", unit="target"):
+        disp = core.retarget.displacement(c)
+        core.reset()
+        sol = {"optimize": core.solve_target(disp, init=u_rest), "amortized": core.amortized(c)}
+        sol["refined"] = core.solve_target(disp, init=sol["amortized"],
+                                           steps=core.cfg.refine_steps)
+        sol["rest_pose"] = u_rest
+        cases.append((neutral + disp, sol))
+    return _score(observer, cases)
 
 
 def run(args) -> int:
@@ -170,16 +280,26 @@ def run(args) -> int:
               f"p99 {v['p99']:.3f}")
     print(f"ratio (a)/(b) = {timing['optimize']['mean'] / timing['amortized']['mean']:.1f}")
 
+    lat = service_latency(spec, core)
+    print(f"service over a router at 30 fps: p50 {lat['service']['p50_ms']:.2f} ms, p99 "
+          f"{lat['service']['p99_ms']:.2f} ms, {lat['service']['received']}/"
+          f"{lat['service']['sent']} frames; router alone p50 "
+          f"{lat['router_only']['p50_ms']:.2f} ms; added by the service "
+          f"{lat['added_ms_p50']:.2f} ms")
+
     observer = TwinObserver(spec, ds.meta.get("identity", "hopper"), args.twin_seed,
-                            int(ds.image_size[0]), ds.mm_per_px, tracking=not args.static)
+                            int(ds.image_size[0]), ds.mm_per_px, tracking=args.tracking,
+                            hold_frames=args.hold_frames)
     try:
         loop = closed_loop(core, held, observer, args.targets)
+        virtual = closed_loop_virtual(core, observer, args.targets)
     finally:
         observer.close()
-    for k, v in loop.items():
-        print(f"closed loop {k:14s} " + "  ".join(f"{r} {e:.3f}" for r, e in v.items()
-                                                   if r != "no_face")
-              + f"  (no face: {v['no_face']})")
+    for title, res in (("reachable", loop), ("virtual", virtual)):
+        for k, v in res.items():
+            print(f"closed loop {title:9s} {k:14s} " + "  ".join(
+                f"{r} {e:.3f}" for r, e in v.items() if r != "no_face")
+                + f"  (no face: {v['no_face']})")
     report = {"selfmodel_mm": selfmodel_err["all"],
               **{f"ms_per_frame_{SOLVER_KEYS[k]}": timing[k]["mean"] for k in SOLVER_KEYS},
               **{f"achieved_mm_{SOLVER_KEYS[k]}": loop[k].get("all", float("nan"))
@@ -187,7 +307,8 @@ def run(args) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"figures": report, "timing": timing,
-                                        "closed_loop": loop, "selfmodel": selfmodel_err,
+                                        "closed_loop": loop, "closed_loop_virtual": virtual, "selfmodel": selfmodel_err,
+                                        "service_latency": lat,
                                         "config": {k: str(v) for k, v in cfg.__dict__.items()}},
                                        indent=2))
     print(json.dumps({k: report[k] for k in KEYS}))

@@ -60,7 +60,7 @@ class InverseCore:
 
     def solve(self, coeffs: np.ndarray, solver: str | None = None) -> np.ndarray:
         """(33,) coefficients -> (M,) float32 commands in [0, 1]; advances the warm start."""
-        c = torch.as_tensor(np.asarray(coeffs, dtype=np.float32).reshape(1, NUM_BLENDSHAPES))
+        c = torch.from_numpy(np.array(coeffs, dtype=np.float32).reshape(1, NUM_BLENDSHAPES))
         u = self._solve(c, solver or self.cfg.solver)
         self.prev = u
         return u[0].numpy().astype(np.float32)
