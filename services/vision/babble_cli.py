@@ -235,7 +235,16 @@ def run(args) -> int:
     recorder = open_recorder(out.with_suffix(".mcap"), spec.robot_id) if cfg.record else None
     run_ = BabbleRun(spec, zenoh=zenoh_config_from_args(args), config=cfg, plan=plan,
                      recorder=recorder, progress=not args.no_progress)
-    run_until_signalled(run_)
+    try:
+        run_until_signalled(run_)
+    except ConnectionError:
+        if run_.collector.done.any():  # keep what was collected before the fabric went away
+            _save(run_, out, plan, recorder, partial=True)
+        raise
+    return _save(run_, out, plan, recorder)
+
+
+def _save(run_: BabbleRun, out: Path, plan: BabblePlan, recorder, partial: bool = False) -> int:
     collected = int(run_.collector.done.sum())
     if collected == 0:
         raise RuntimeError("babble: stopped before the first sample; nothing written")
@@ -248,5 +257,6 @@ def run(args) -> int:
     print(f"babble: {len(ds)} samples in {run_.wall_s:.1f} s ({len(ds) / max(run_.wall_s, 1e-9):.1f}"
           f"/s; reaching poses {run_.reach_s:.1f} s, waiting for frames {run_.frame_s:.1f} s), "
           f"face found in {rate:.1%}, {run_.unsettled} unsettled, mm/px "
-          f"{ds.mm_per_px:.4f} -> {out}" + (f" (+ {out.with_suffix('.mcap')})" if recorder else ""))
+          f"{ds.mm_per_px:.4f} -> {out}" + (f" (+ {out.with_suffix('.mcap')})" if recorder else "")
+          + (" (partial: the run stopped early)" if partial or not ds.meta["complete"] else ""))
     return 0

@@ -59,3 +59,14 @@ def test_babbling_100_samples_through_twin_actuation_and_vision(tmp_path):
 
         topics = {m.topic for m in open_messages(mcap)}
         assert {K.motors, K.servo_state, K.landmarks} <= topics
+
+
+def test_babble_without_actuation_says_what_is_missing(tmp_path):
+    with in_process_router() as endpoint:
+        proc = spawn(["-m", "morpheus.cli", "babble", "--samples", "10", "--out",
+                      str(tmp_path / "x.npz"), "--no-progress", "--set", "ready_timeout_s=1"],
+                     endpoint)
+        out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "is `morpheus actuation` running" in out
+    assert not (tmp_path / "x.npz").exists()
