@@ -16,11 +16,12 @@ def run(args) -> int:
     from twin.config import TwinConfig
     from twin.face import TwinFace
     from twin.service import TwinService
-    from twin.servo_board import VirtualHead
+    from twin.servo_board import VirtualHeadProcess
 
     def make(spec, zenoh, cfg: TwinConfig) -> TwinService:
         face = TwinFace(spec, cfg.identity, cfg.seed, cfg.size, cfg.shading)
-        head = VirtualHead(spec, cfg.link_dir, seed=cfg.seed)
+        # The boards get a process of their own, as real boards have their own processor.
+        head = VirtualHeadProcess(spec, cfg.link_dir, seed=cfg.seed)
         return TwinService(spec, zenoh=zenoh, config=cfg, head=head, face=face)
 
     return start_service(args, make, TwinConfig, "twin")

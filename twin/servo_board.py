@@ -526,3 +526,91 @@ class VirtualHead:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _serve_head(spec: RobotSpec, link_dir: str, seed: int, positions, targets, ready, stop,
+                parent_pid: int) -> None:
+    """Child process body: the boards, and a copy of their state in shared memory every 2 ms."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the boards go
+    head = VirtualHead(spec, link_dir, seed=seed).start()
+    try:
+        ready.put(head.ports)
+        while not stop.wait(0.002):
+            positions[:] = head.motor_positions_raw()
+            targets[:] = head.motor_targets_raw()
+            if os.getppid() != parent_pid:  # the twin died without stopping us
+                break
+    finally:
+        head.stop()
+
+
+class VirtualHeadProcess:
+    """A VirtualHead in a process of its own, with the same interface.
+
+    Real servo boards have their own processor: they answer the host within a millisecond however
+    busy the camera is. In the twin's process the boards' threads share the interpreter lock with
+    the camera renderer, and under load their answers came late enough for actuation to declare the
+    boards lost (measured: health answers > 0.5 s with the renderer at 30 fps on a loaded 2-core
+    machine). Here the boards run in a spawned process and publish their simulated state to shared
+    memory, which the renderer reads without any lock."""
+
+    def __init__(self, spec: RobotSpec, link_dir: str | Path, seed: int = 0,
+                 start_timeout: float = 30.0):
+        self.spec, self.link_dir, self.seed = spec, Path(link_dir), seed
+        self.start_timeout = start_timeout
+        self._proc = None
+        self._ports: dict[str, str] = {}
+
+    def start(self) -> "VirtualHeadProcess":
+        import multiprocessing as mp
+        import queue as queue_mod
+
+        ctx = mp.get_context("spawn")  # never fork a process that may hold Zenoh sessions
+        n = len(self.spec.motors)
+        self._positions = ctx.Array("d", [float("nan")] * n, lock=False)
+        self._targets = ctx.Array("d", [float("nan")] * n, lock=False)
+        ready, self._stop = ctx.Queue(), ctx.Event()
+        self._proc = ctx.Process(target=_serve_head, name="virtual-boards", daemon=True,
+                                 args=(self.spec, str(self.link_dir), self.seed, self._positions,
+                                       self._targets, ready, self._stop, os.getpid()))
+        self._proc.start()
+        try:
+            self._ports = ready.get(timeout=self.start_timeout)
+        except queue_mod.Empty:
+            self.stop()
+            raise RuntimeError(f"the virtual boards did not start within {self.start_timeout} s "
+                               f"(exit code {self._proc.exitcode})") from None
+        return self
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        self._stop.set()
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._proc = None
+
+    @property
+    def ports(self) -> dict[str, str]:
+        return dict(self._ports)
+
+    def motor_positions_raw(self) -> np.ndarray:
+        return np.frombuffer(self._positions, dtype=np.float64).copy()
+
+    def motor_targets_raw(self) -> np.ndarray:
+        return np.frombuffer(self._targets, dtype=np.float64).copy()
+
+    def settled(self, tol_raw: float = 2.0) -> bool:
+        pos, tgt = self.motor_positions_raw(), self.motor_targets_raw()
+        driven = ~np.isnan(tgt)
+        return bool(np.all(np.abs(pos[driven] - tgt[driven]) <= tol_raw))
+
+    def __enter__(self) -> "VirtualHeadProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -26,20 +27,21 @@ class InverseService(Service):
         self.core = core or InverseCore.from_config(spec, config)
         self.core.warm_up()  # the first solve pays torch's lazy set-up (~1 s measured): not live
         self._lock = threading.Lock()
-        self._solve_ms: list[float] = []
+        self._solve_ms: deque[float] = deque(maxlen=1000)  # the last 1000 frames
 
     def setup(self) -> None:
         self.out = self.publisher(self.keys.motors, MotorFrame)
         # Utterance frames are due ahead of time, so none may be dropped in a burst: a queue of
         # 64 frames (~2 s at 30 fps) before the oldest is dropped.
-        self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=64)
+        # A whole utterance arrives at once (300 frames for 10 s): the queue must hold it all.
+        self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=4096)
 
     def on_frame(self, msg: BlendshapeFrame, meta: SampleMeta) -> None:
         t = time.perf_counter()
-        u = self.core.solve(msg.coeffs)
+        u = self.core.solve(msg.coeffs, self.core.cfg.live_solver if msg.live else None)
         ms = (time.perf_counter() - t) * 1e3
         with self._lock:
-            self._solve_ms = (self._solve_ms + [ms])[-1000:]
+            self._solve_ms.append(ms)
         self.out.put(MotorFrame(utterance_id=msg.utterance_id, frame_index=msg.frame_index,
                                 motor_ids=self.core.motor_ids, targets=u, t0_ns=msg.t0_ns,
                                 fps=msg.fps, live=msg.live, final=msg.final))
@@ -47,7 +49,8 @@ class InverseService(Service):
     def extra_status(self) -> dict:
         with self._lock:
             ms = np.array(self._solve_ms)
-        out = {"solver": self.core.cfg.solver, "motors": self.core.motor_ids.tolist()}
+        out = {"solver": self.core.cfg.solver, "live_solver": self.core.cfg.live_solver,
+               "motors": self.core.motor_ids.tolist()}
         if ms.size:
             out["solve_ms"] = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
                                "n": int(ms.size)}

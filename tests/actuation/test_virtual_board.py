@@ -49,7 +49,8 @@ def test_servo_speed_limit_makes_a_big_step_take_time(head):
         port.write(c.set_target(3, p.quarter_us(board.board, 2000)))
         samples = []  # (seconds since the command, position): the path it takes
         while not (board.settled() and board.positions_raw()[3] > 1990):
-            samples.append((time.monotonic() - t, board.positions_raw()[3]))
+            pos = board.positions_raw()[3]  # read before the clock: dt bounds the true age
+            samples.append((time.monotonic() - t, pos))
             assert samples[-1][0] < 20, "the servo never got there"
             time.sleep(0.01)
         # Never faster than its speed limit (~5000 units/s, margin for the first-order lag),
@@ -98,3 +99,19 @@ def test_ssc32u_board_on_a_pty_answers_version_and_moves(tmp_path):
             port.write(p.ssc32u_group({7: 1700}, 20))
             assert wait_for(lambda: not np.isnan(vb.targets_raw()[7]) and vb.settled())
             assert abs(vb.positions_raw()[7] - 1200) <= 2.0
+
+
+def test_the_head_in_its_own_process_serves_the_same_bytes_and_shares_its_state():
+    import tempfile
+
+    from twin.servo_board import VirtualHeadProcess
+
+    with tempfile.TemporaryDirectory() as d, VirtualHeadProcess(SPEC, d, seed=3) as head:
+        assert set(head.ports) == {b.name for b in SPEC.boards}
+        assert np.all(np.isnan(head.motor_positions_raw()))
+        with serial.Serial(head.ports["maestro24"], 115200, timeout=3) as port:
+            port.write(p.MaestroCodec().set_target(0, p.quarter_us(SPEC.board("maestro24"), 1234)))
+            assert wait_for(lambda: abs(head.motor_positions_raw()[0] - 1234) <= 2.0, 10)
+            port.write(p.MaestroCodec().get_position(0))
+            assert p.decode_u16(port.read(2)) == 4 * (500 + 1234)
+        assert head.settled() and np.isnan(head.motor_positions_raw()[1])

@@ -1,0 +1,101 @@
+"""The main job end to end on the twin: text -> audio2bs -> inverse -> actuation -> virtual boards
+-> twin camera -> vision, every service its own process over a real router, the recorder on."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from morpheus.perform.cli import mm_per_px_from_models
+from morpheus.perform.outputs import detected_track, write_outputs
+from morpheus.perform.pipeline import Performer, Speech
+from morpheus.perform.session import load_session
+from morpheus.perform.video import probe
+from services.audio2bs.say_cli import synthesize_utterance
+from shared.face_regions import REPORT_REGIONS
+from shared.robot_spec import load_spec
+
+pytestmark = pytest.mark.slow
+SPEC = load_spec()
+SENTENCE = "Kids are sitting by the door, waiting for the rain to stop."
+EMOTIONS = ("happy", "angry", "fear", "disgust")
+TMP_ARGS = {"audio2bs": ["--set", "checkpoint=/tmp/a2b_snap.pt"]}
+UPPER = list(REPORT_REGIONS["brows"]) + list(REPORT_REGIONS["eyes"])
+
+
+@pytest.fixture(scope="module")
+def performances(tmp_path_factory):
+    out = tmp_path_factory.mktemp("perform")
+    runs = {}
+    with Performer(SPEC, None, out, echo=lambda _: None, stage_args=TMP_ARGS) as performer:
+        performer.wait_for_face()
+        for emotion in EMOTIONS:
+            pcm, _ = synthesize_utterance(SENTENCE, emotion, 1.0, "en-us+f3")
+            runs[emotion] = performer.perform(Speech(pcm, 16000, SENTENCE), emotion, lead_s=1.5,
+                                              tail_s=1.0)
+    session = load_session(out / "session.mcap", SPEC.robot_id)
+    return out, session, runs
+
+
+def test_a_performance_leaves_every_file_and_the_face_visibly_speaks(performances):
+    out, session, runs = performances
+    run = runs["happy"]
+    report = write_outputs(out, session, SPEC, run.utterance_id, run.t0_ns, run.speech.pcm, 16000,
+                           "happy", mm_per_px_from_models(), video=True)
+    for name in ("performance.mp4", "session.mcap", "motors.csv", "report.json", "summary.txt"):
+        assert (out / name).stat().st_size > 0, name
+    duration = run.speech.duration_s
+    assert 2.0 < duration < 4.0  # a ~3-second sentence
+    video = probe(out / "performance.mp4")
+    assert video["has_video"] and video["has_audio"]
+    assert abs(video["duration_s"] - duration) < 0.25, (video, duration)
+    import cv2
+
+    cap = cv2.VideoCapture(str(out / "performance.mp4"))
+    n, ok = 0, True
+    while ok:
+        ok, frame = cap.read()
+        n += ok
+    assert abs(n - duration * 30) <= 3 and frame is None
+    assert json.loads((out / "report.json").read_text())["frames"]["motor_frames"] > 0
+    assert report["frames"]["motor_frames_missing"] == 0
+    # The mouth moves with the speech and rests in the silence around it (detected landmarks).
+    pcm = run.speech.pcm.astype(np.float64) / 32768
+    frames = len(report["mouth_motion_px"])
+    hop = 16000 // 30
+    energy = np.array([np.sqrt(np.mean(pcm[k * hop:(k + 1) * hop] ** 2)) if k * hop < len(pcm)
+                       else 0.0 for k in range(frames)])
+    motion = np.array([np.nan if v is None else v for v in report["mouth_motion_px"]])
+    voiced = energy > 0.1 * energy.max()
+    mouth = list(REPORT_REGIONS["mouth"])
+    n_speech = int(duration * 30)
+    track, rest = detected_track(session, run.t0_ns, n_speech + 25)  # on into the silence after
+    after = np.nanmean(np.linalg.norm(track[n_speech + 10:, mouth] - rest[mouth], axis=-1))
+    speaking = np.nanmean(motion[voiced])
+    before = np.nanmean(motion[:2])
+    print(f"mouth motion (px): speaking {speaking:.2f}, before {before:.2f}, after {after:.2f}")
+    assert speaking > 1.0, f"the mouth barely moved while speaking ({speaking:.2f} px)"
+    assert speaking > 3 * before, "the mouth moved before the speech began"
+    assert after < speaking / 2, "the mouth did not come to rest after the speech"
+
+
+def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
+    """Measured on the twin camera's detected landmarks, not on the commands."""
+    _, session, runs = performances
+    signatures = {}
+    for emotion, run in runs.items():
+        n = int(run.speech.duration_s * 30)
+        track, rest = detected_track(session, run.t0_ns, n)
+        disp = track[:, UPPER] - rest[UPPER]  # (T, U, 2) px
+        signatures[emotion] = np.nanmean(disp, axis=0).ravel()
+        assert np.isfinite(signatures[emotion]).all(), f"no face detected during {emotion}"
+    # Noise floor: how much the resting upper face moves between camera frames.
+    spread = []
+    for a in EMOTIONS:
+        for b in EMOTIONS:
+            if a < b:
+                spread.append((a, b, float(np.linalg.norm(signatures[a] - signatures[b])
+                                     / np.sqrt(len(UPPER)))))
+    closest = min(spread, key=lambda x: x[2])
+    assert closest[2] > 0.5, f"{closest[0]} and {closest[1]} move the upper face alike: {spread}"
