@@ -31,7 +31,9 @@ class InverseConfig:
     """The inverse service: blendshape frames in, motor frames out, on the same timeline."""
     selfmodel: Path = MODELS_DIR / "selfmodel.pt"  # frozen self-model (morpheus train selfmodel)
     inverse: Path = MODELS_DIR / "inverse.pt"  # amortized network (morpheus train inverse)
-    solver: str = "amortized"  # amortized (fast, live), refined (+ a few descent steps), optimize
+    solver: str = "amortized"  # amortized (fast), refined (+ a few descent steps), optimize
+    # Streamed (live) frames have no time to spare: the amortized network, whatever `solver` is.
+    live_solver: str = "amortized"
     steps: int = 40  # descent steps per frame for solver=optimize
     lr: float = 0.05  # descent step size
     smooth: float = 0.05  # temporal smoothness weight for the descent
@@ -40,9 +42,10 @@ class InverseConfig:
     threads: int = 1  # torch threads: one frame is small, more threads only add overhead
 
     def __post_init__(self):
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver {self.solver!r} is not one of {SOLVERS}; set "
-                             f"--set solver=amortized")
+        for name in ("solver", "live_solver"):
+            if getattr(self, name) not in SOLVERS:
+                raise ValueError(f"{name} {getattr(self, name)!r} is not one of {SOLVERS}; set "
+                                 f"--set {name}=amortized")
         if not 0 < self.gain <= 3:
             raise ValueError(f"gain {self.gain} is outside (0, 3]; 1 keeps the virtual amplitude")
         if self.threads < 1:

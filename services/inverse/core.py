@@ -21,9 +21,10 @@ from services.inverse.solvers import DescentSolver, InverseNet, freeze
 class InverseCore:
     def __init__(self, spec: RobotSpec, selfmodel: SelfModel, net: InverseNet | None,
                  cfg: InverseConfig, rig: VirtualFace | None = None):
-        if net is None and cfg.solver != "optimize":
-            raise ValueError(f"solver {cfg.solver!r} needs an inverse network; train one with "
-                             f"`morpheus train inverse` or --set solver=optimize")
+        if net is None and {cfg.solver, cfg.live_solver} != {"optimize"}:
+            raise ValueError("solvers amortized and refined need an inverse network; train one "
+                             "with `morpheus train inverse` or --set solver=optimize --set "
+                             "live_solver=optimize")
         if tuple(selfmodel.motor_ids) != tuple(spec.expression_ids) or (
                 net is not None and tuple(net.motor_ids) != tuple(spec.expression_ids)):
             raise ValueError(f"the models drive motors {list(selfmodel.motor_ids)}, robot "
@@ -43,7 +44,7 @@ class InverseCore:
     def from_config(cls, spec: RobotSpec, cfg: InverseConfig) -> "InverseCore":
         selfmodel, _ = SelfModel.load(cfg.selfmodel, spec)
         net = None
-        if cfg.solver != "optimize":
+        if {cfg.solver, cfg.live_solver} != {"optimize"}:
             net, _ = InverseNet.load(cfg.inverse, spec)
         return cls(spec, selfmodel, net, cfg)
 
