@@ -6,6 +6,8 @@ start and the smoothness anchor of the descent (the face is where the last frame
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import torch
 
@@ -29,8 +31,9 @@ class InverseCore:
                 net is not None and tuple(net.motor_ids) != tuple(spec.expression_ids)):
             raise ValueError(f"the models drive motors {list(selfmodel.motor_ids)}, robot "
                              f"{spec.robot_id!r} has {list(spec.expression_ids)}: train for it")
-        torch.set_num_threads(cfg.threads)
+        self._tls = threading.local()
         self.spec, self.cfg = spec, cfg
+        self._threads()
         self.motor_ids = np.array(spec.expression_ids, dtype=np.uint16)
         self.selfmodel = freeze(selfmodel)
         self.net = freeze(net) if net is not None else None
@@ -39,6 +42,14 @@ class InverseCore:
         self.u_neutral = torch.as_tensor(spec.start_norm(spec.expression_ids),
                                          dtype=torch.float32).view(1, -1)
         self.prev = self.u_neutral.clone()
+
+    def _threads(self) -> None:
+        """torch's intra-op thread count is per calling thread (OpenMP): a service handler thread
+        left at the default spins a pool per tiny op. Measured here: amortized solves 24 ms p50
+        in a handler thread at the default against 0.04 ms at one thread."""
+        if not getattr(self._tls, "set", False):
+            torch.set_num_threads(self.cfg.threads)
+            self._tls.set = True
 
     @classmethod
     def from_config(cls, spec: RobotSpec, cfg: InverseConfig) -> "InverseCore":
@@ -61,6 +72,7 @@ class InverseCore:
 
     def solve(self, coeffs: np.ndarray, solver: str | None = None) -> np.ndarray:
         """(33,) coefficients -> (M,) float32 commands in [0, 1]; advances the warm start."""
+        self._threads()
         c = torch.from_numpy(np.array(coeffs, dtype=np.float32).reshape(1, NUM_BLENDSHAPES))
         u = self._solve(c, solver or self.cfg.solver)
         self.prev = u
@@ -81,6 +93,7 @@ class InverseCore:
                      steps: int | None = None) -> np.ndarray:
         """Descent straight onto a landmark target ((468, 2) mm from the robot neutral), from
         `init` (default: the warm start); for reachable-target evaluations."""
+        self._threads()
         start = (self.prev if init is None
                  else torch.as_tensor(init, dtype=torch.float32).view(1, -1))
         t = torch.as_tensor(np.asarray(target_disp, np.float32)).unsqueeze(0)
