@@ -1,5 +1,6 @@
-"""Small babbling datasets made on the twin's face model (geometry plus detector-like noise), for
-tests that must not spend seconds per frame on rendering and MediaPipe."""
+"""Small babbling datasets: the babbler's plan (services.vision.babble) played on the twin's face
+model (geometry plus detector-like noise), for tests that must not spend seconds per frame on
+rendering and MediaPipe."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,43 +8,19 @@ import numpy as np
 from shared.babble_dataset import BabbleDataset
 from shared.robot_spec import RobotSpec
 from shared.virtual_face import default_rig
+from services.vision.babble import make_plan
 from twin.face_model import FaceModel
 
 MM_PER_PX = 0.5  # a camera that sees the face about 280 px wide
 OFFSET_PX = 300.0  # the face centre in the 600 x 600 frame
 
 
-def babble_commands(spec: RobotSpec, n: int, rng: np.random.Generator) -> tuple[np.ndarray, list]:
-    """A plan like the paper's: neutral repeats, single-motor sweeps, in-group and cross combos."""
-    ids = spec.expression_ids
-    start = spec.start_norm(ids)
-    groups = [[ids.index(i) for i in spec.group_ids(g)] for g in spec.groups] or [list(range(len(ids)))]
-    rows, kinds = [], []
-    for k in range(n):
-        r = k % 10
-        u = start.copy()
-        if r == 0:
-            kinds.append("neutral")
-        elif r < 4:
-            j = rng.integers(len(ids))
-            u[j] = rng.uniform()
-            kinds.append(f"sweep:{ids[j]}")
-        elif r < 7:
-            g = groups[rng.integers(len(groups))]
-            u[g] = rng.uniform(size=len(g))
-            kinds.append("region")
-        else:
-            u = rng.uniform(size=len(ids))
-            kinds.append("cross")
-        rows.append(u)
-    return np.clip(np.array(rows), 0, 1), kinds
-
-
 def twin_dataset(spec: RobotSpec, n: int, seed: int = 0, face_seed: int = 3,
                  noise_px: float = 0.15) -> tuple[BabbleDataset, FaceModel]:
     rng = np.random.default_rng(seed)
     face = FaceModel(spec, default_rig().neutral, seed=face_seed)
-    cmds, kinds = babble_commands(spec, n, rng)
+    plan = make_plan(spec, n, seed)  # the babbler's own plan: neutral, sweeps, regions, cross
+    cmds, kinds = plan.commands, list(plan.kinds)
     ids = spec.expression_ids
     raw_all = np.array([spec.motor(i).start for i in spec.motor_ids], dtype=np.float64)
     cols = [spec.motor_ids.index(i) for i in ids]
