@@ -60,24 +60,24 @@ def test_a_performance_leaves_every_file_and_the_face_visibly_speaks(performance
     assert abs(n - duration * 30) <= 3 and frame is None
     assert json.loads((out / "report.json").read_text())["frames"]["motor_frames"] > 0
     assert report["frames"]["motor_frames_missing"] == 0
-    # The mouth moves with the speech and rests in the silence around it (detected landmarks).
-    pcm = run.speech.pcm.astype(np.float64) / 32768
-    frames = len(report["mouth_motion_px"])
-    hop = 16000 // 30
-    energy = np.array([np.sqrt(np.mean(pcm[k * hop:(k + 1) * hop] ** 2)) if k * hop < len(pcm)
-                       else 0.0 for k in range(frames)])
-    motion = np.array([np.nan if v is None else v for v in report["mouth_motion_px"]])
-    voiced = energy > 0.1 * energy.max()
-    mouth = list(REPORT_REGIONS["mouth"])
+    # The mouth moves with the speech and rests in the silence around it, on the landmarks the
+    # camera saw: the lip gap (inner upper lip 13 to inner lower lip 14) per 30 fps frame.
     n_speech = int(duration * 30)
-    track, rest = detected_track(session, run.t0_ns, n_speech + 25)  # on into the silence after
-    after = np.nanmean(np.linalg.norm(track[n_speech + 10:, mouth] - rest[mouth], axis=-1))
-    speaking = np.nanmean(motion[voiced])
-    before = np.nanmean(motion[:2])
-    print(f"mouth motion (px): speaking {speaking:.2f}, before {before:.2f}, after {after:.2f}")
-    assert speaking > 1.0, f"the mouth barely moved while speaking ({speaking:.2f} px)"
-    assert speaking > 3 * before, "the mouth moved before the speech began"
-    assert after < speaking / 2, "the mouth did not come to rest after the speech"
+    track, rest = detected_track(session, run.t0_ns - int(1e9), n_speech + 30 + 75)
+    gap = np.linalg.norm(track[:, 13] - track[:, 14], axis=-1)  # from 1 s before the speech
+    before, speaking = gap[:30], gap[30:30 + n_speech]
+    after = gap[30 + n_speech + 30:30 + n_speech + 45]  # 1.0-1.5 s into the silence after it
+    pcm = run.speech.pcm.astype(np.float64) / 32768
+    hop = 16000 // 30
+    energy = np.array([np.sqrt(np.mean(pcm[k * hop:(k + 1) * hop] ** 2)) for k in range(n_speech)])
+    voiced = energy > 0.1 * energy.max()
+    rest_gap = np.nanmedian(before)
+    print(f"lip gap px: rest {rest_gap:.2f}, std before {np.nanstd(before):.2f}, std speaking "
+          f"{np.nanstd(speaking[voiced]):.2f}, after-rest {np.nanmean(np.abs(after - rest_gap)):.2f}")
+    assert np.nanstd(speaking[voiced]) > 1.0, "the mouth barely moved while speaking"
+    assert np.nanstd(speaking[voiced]) > 3 * np.nanstd(before), "the mouth moved before the speech"
+    assert np.nanmean(np.abs(after - rest_gap)) < 0.5 * np.nanstd(speaking[voiced]), \
+        "the mouth did not come back to rest after the speech"
 
 
 def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
@@ -90,7 +90,6 @@ def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
         disp = track[:, UPPER] - rest[UPPER]  # (T, U, 2) px
         signatures[emotion] = np.nanmean(disp, axis=0).ravel()
         assert np.isfinite(signatures[emotion]).all(), f"no face detected during {emotion}"
-    # Noise floor: how much the resting upper face moves between camera frames.
     spread = []
     for a in EMOTIONS:
         for b in EMOTIONS:
@@ -98,4 +97,6 @@ def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
                 spread.append((a, b, float(np.linalg.norm(signatures[a] - signatures[b])
                                      / np.sqrt(len(UPPER)))))
     closest = min(spread, key=lambda x: x[2])
+    print("upper-face signature distances (px per landmark):",
+          {f"{a}-{b}": round(d, 2) for a, b, d in spread})
     assert closest[2] > 0.5, f"{closest[0]} and {closest[1]} move the upper face alike: {spread}"
