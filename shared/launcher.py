@@ -64,10 +64,12 @@ class _Running:
 
 class Launcher:
     def __init__(self, robot_id: str, endpoint: str = "tcp/127.0.0.1:7447", *,
-                 start_router: bool = True, echo: Callable[[str], None] | None = None):
+                 start_router: bool = True, echo: Callable[[str], None] | None = None,
+                 zenoh_config: str | None = None):
         self.keys = Keys(robot_id)
         self.endpoint = endpoint
         self.start_router = start_router
+        self.zenoh_config = zenoh_config  # credentials, where the router checks them
         self.echo = echo if echo is not None else (lambda line: print(line, flush=True))
         self.running: list[_Running] = []
         self._spec_of: dict[str, ProcessSpec] = {}
@@ -169,7 +171,8 @@ class Launcher:
             except LaunchError:
                 self.stop_all()
                 raise
-        self.session = open_session(ZenohConfig.client(self.endpoint))
+        self.session = open_session(ZenohConfig.client(self.endpoint,
+                                                        config_file=self.zenoh_config))
         return self
 
     def __exit__(self, *exc) -> None:

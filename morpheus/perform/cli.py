@@ -33,7 +33,11 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="out/perform", help="output folder")
     p.add_argument("--robot", default=None, help="robot spec TOML")
     p.add_argument("--connect", default=None,
-                   help="endpoint of a running deployment; start nothing locally")
+                   help="endpoint of a running deployment (a real head included): start none of "
+                        "its services, only a local recorder for this run's files")
+    p.add_argument("--zenoh-config", default=None,
+                   help="Zenoh config with credentials (the operator identity of `morpheus "
+                        "deploy init`) for a deployment with access control")
     p.add_argument("--lead", type=float, default=1.5,
                    help="seconds between sending the utterance and its playback start")
     p.add_argument("--live", action="store_true",
@@ -96,15 +100,18 @@ def run(args) -> int:
     print(f"speech: {speech.duration_s:.2f} s, emotion {args.emotion}", flush=True)
     echo = (lambda line: None) if args.quiet else (lambda line: tqdm.write(line))
     t_start = time.monotonic()
-    with Performer(spec, args.robot, out, connect=args.connect, echo=echo) as performer:
+    with Performer(spec, args.robot, out, connect=args.connect, echo=echo,
+                   zenoh_config=args.zenoh_config) as performer:
         print(f"pipeline up in {time.monotonic() - t_start:.1f} s", flush=True)
         performer.wait_for_face()
-        bar = tqdm(total=round(speech.duration_s, 1), unit="s", desc="performing")
+        bar = tqdm(total=round(speech.duration_s, 1), unit="s", desc="performing",
+                   mininterval=0.5)
 
         def progress(t, playing):
             bar.n = round(min(max(t, 0.0), speech.duration_s), 1)
-            bar.set_postfix_str("playing" if playing else "waiting for the first frame")
-            bar.refresh()
+            bar.set_postfix_str("playing" if playing else "waiting for the first frame",
+                                refresh=False)
+            bar.update(0)  # redraws at most every mininterval
 
         if args.live:
             result = performer.perform_live(speech, args.emotion, args.intensity, args.style,
@@ -113,9 +120,6 @@ def run(args) -> int:
             result = performer.perform(speech, args.emotion, args.intensity, args.style,
                                        lead_s=args.lead, progress=progress)
         bar.close()
-    if args.connect:
-        print("joined a running deployment: its recorder holds the session; not post-processing")
-        return 0
     session = load_session(out / "session.mcap", spec.robot_id)
     report = write_outputs(out, session, spec, result.utterance_id, result.t0_ns, speech.pcm,
                            speech.sample_rate, args.emotion, mm_per_px_from_models(),

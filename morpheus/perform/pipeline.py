@@ -68,13 +68,14 @@ def _stage_args(stage: str, spec_path: str | None, out: Path, twin_dir: Path,
 class Performer:
     def __init__(self, spec: RobotSpec, spec_path: str | None, out: Path,
                  connect: str | None = None, stage_args: dict[str, list[str]] | None = None,
-                 echo=None, ready_timeout: float = 120.0):
+                 echo=None, ready_timeout: float = 120.0, zenoh_config: str | None = None):
         self.spec, self.spec_path, self.out = spec, spec_path, Path(out)
         self.keys = Keys(spec.robot_id)
         self.connect = connect
         self.stage_args = stage_args or {}
         self.echo = echo
         self.ready_timeout = ready_timeout
+        self.zenoh_config = zenoh_config  # credentials for a deployment with access control
         self.launcher: Launcher | None = None
         self.session = None
 
@@ -82,7 +83,20 @@ class Performer:
     def __enter__(self) -> "Performer":
         self.out.mkdir(parents=True, exist_ok=True)
         if self.connect:
-            self.session = open_session(ZenohConfig.client(self.connect))
+            # Join the deployment; only a local recorder is started, to keep this run's evidence.
+            self.session = open_session(ZenohConfig.client(self.connect,
+                                                           config_file=self.zenoh_config))
+            self.launcher = Launcher(self.spec.robot_id, self.connect, start_router=False,
+                                     echo=self.echo, zenoh_config=self.zenoh_config)
+            self.launcher.__enter__()
+            extra = ["--zenoh-config", self.zenoh_config] if self.zenoh_config else []
+            try:
+                self.launcher.start(service_spec("recorder", [
+                    "--output", str(self.out / "session.mcap"), "--robot-id",
+                    self.spec.robot_id, *extra], ready_timeout=self.ready_timeout))
+            except LaunchError as e:
+                self.close()
+                raise StageError(f"cannot record the session on {self.connect}: {e}") from e
             return self
         try:
             self.start_local(f"tcp/127.0.0.1:{free_port()}")
