@@ -18,7 +18,7 @@ test: install
 	$(PY) -m pytest -q
 
 demo: install
-	$(VENV)/bin/morpheus perform --text "Kids are sitting by the door." --emotion happy --out out/demo
+	$(VENV)/bin/morpheus perform --text "Kids are sitting by the door, waiting for the rain to stop." --emotion happy --out out/demo
 
 bench: install
 	$(VENV)/bin/morpheus bench transport
