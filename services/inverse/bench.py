@@ -39,6 +39,11 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=300, help="frames timed per solver")
     p.add_argument("--targets", type=int, default=40, help="closed-loop held-out targets")
     p.add_argument("--twin-seed", type=int, default=0, help="seed of the twin head that babbled")
+    p.add_argument("--identity", default=None,
+                   help="twin face identity (default: the dataset's, else the twin's default)")
+    p.add_argument("--jpeg-quality", type=int, default=90,
+                   help="JPEG quality of the observed frames, as the twin camera sends them "
+                        "(0: raw)")
     p.add_argument("--tracking", action="store_true",
                    help="observe with MediaPipe's tracker instead of per-image detection")
     p.add_argument("--hold-frames", type=int, default=3,
@@ -143,7 +148,7 @@ class TwinObserver:
     """Commands -> the twin's rendered face -> MediaPipe landmarks in mm (dataset frame)."""
 
     def __init__(self, spec, identity: str, seed: int, size: int, mm_per_px: float,
-                 tracking: bool = False, hold_frames: int = 3):
+                 tracking: bool = False, hold_frames: int = 3, jpeg_quality: int = 90):
         from services.vision.core import FaceMeshDetector
         from twin.face import TwinFace
 
@@ -157,12 +162,18 @@ class TwinObserver:
         # The head holds each pose while the camera runs: the tracker sees the frame this many
         # times and the last detection counts (its ROI catches up with a sudden pose change).
         self.hold_frames = hold_frames if tracking else 1
+        self.jpeg_quality = jpeg_quality  # the twin camera's encoding (0: raw frames)
         self.cols = [spec.motor_ids.index(i) for i in spec.expression_ids]
 
     def observe_mm(self, u: np.ndarray) -> np.ndarray | None:
         raw = self.face.rest_raw.copy()
         raw[self.cols] = self.spec.to_raw(self.spec.expression_ids, u)
         frame = self.face.render(raw)
+        if self.jpeg_quality:
+            import cv2
+
+            _, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         for _ in range(self.hold_frames):
             det = self.detector.detect(frame)
         return det.xy_px.astype(np.float64) * self.mm_per_px if det.face_present else None
@@ -287,9 +298,15 @@ def run(args) -> int:
           f"{lat['router_only']['p50_ms']:.2f} ms; added by the service "
           f"{lat['added_ms_p50']:.2f} ms")
 
-    observer = TwinObserver(spec, ds.meta.get("identity", "hopper"), args.twin_seed,
+    from twin.face import DEFAULT_IDENTITY
+
+    identity = args.identity or ds.meta.get("identity", DEFAULT_IDENTITY)
+    print(f"twin observer: identity {identity}, seed {args.twin_seed}, "
+          f"{'tracking' if args.tracking else 'per-image'} FaceMesh, JPEG quality "
+          f"{args.jpeg_quality or 'raw'}")
+    observer = TwinObserver(spec, identity, args.twin_seed,
                             int(ds.image_size[0]), ds.mm_per_px, tracking=args.tracking,
-                            hold_frames=args.hold_frames)
+                            hold_frames=args.hold_frames, jpeg_quality=args.jpeg_quality)
     try:
         loop = closed_loop(core, held, observer, args.targets)
         virtual = closed_loop_virtual(core, observer, args.targets)
