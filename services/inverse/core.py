@@ -42,6 +42,11 @@ class InverseCore:
         self.u_neutral = torch.as_tensor(spec.start_norm(spec.expression_ids),
                                          dtype=torch.float32).view(1, -1)
         self.prev = self.u_neutral.clone()
+        # Targets are displacements from the rest face, placed on the self-model's own prediction
+        # of the rest pose: all-zero coefficients ask for exactly the rest commands, and the
+        # model's small error at rest is not chased by moving motors.
+        with torch.no_grad():
+            self.rest_disp = self.selfmodel(self.u_neutral)  # (1, 468, 2)
 
     def _threads(self) -> None:
         """torch's intra-op thread count is per calling thread (OpenMP): a service handler thread
@@ -82,7 +87,7 @@ class InverseCore:
         if solver == "amortized":
             with torch.no_grad():
                 return self.net(c)
-        target = self.retarget.displacement_t(c)  # (1, 468, 2)
+        target = self.rest_disp + self.retarget.displacement_t(c)  # (1, 468, 2)
         if solver == "refined":
             with torch.no_grad():
                 guess = self.net(c)
@@ -91,12 +96,12 @@ class InverseCore:
 
     def solve_target(self, target_disp: np.ndarray, init: np.ndarray | None = None,
                      steps: int | None = None) -> np.ndarray:
-        """Descent straight onto a landmark target ((468, 2) mm from the robot neutral), from
+        """Descent straight onto a landmark target ((468, 2) mm from the rest face), from
         `init` (default: the warm start); for reachable-target evaluations."""
         self._threads()
         start = (self.prev if init is None
                  else torch.as_tensor(init, dtype=torch.float32).view(1, -1))
-        t = torch.as_tensor(np.asarray(target_disp, np.float32)).unsqueeze(0)
+        t = self.rest_disp + torch.as_tensor(np.asarray(target_disp, np.float32)).unsqueeze(0)
         u = self.descent.solve(t, start, start, self.cfg.steps if steps is None else steps)
         self.prev = u
         return u[0].numpy().astype(np.float32)

@@ -132,6 +132,8 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     u_n = torch.as_tensor(u_neutral, dtype=torch.float32)
+    with torch.no_grad():  # targets sit on the self-model's own rest face (see InverseCore)
+        rest = sm(u_n.view(1, -1))  # (1, 468, 2)
     curve = {"step": [], "l1_mm": []}
     t0, run = time.perf_counter(), 0.0
     bar = tqdm(range(cfg.steps), desc="inverse", disable=not progress, unit="step",
@@ -140,7 +142,7 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg.steps, cfg.lr)
         c = sample_coeffs(cfg.batch, cfg.active, gen)
-        target = retarget.displacement_t(c)  # (B, 468, 2)
+        target = rest + retarget.displacement_t(c)  # (B, 468, 2)
         u = net(c)
         loss = (sm(u) - target).abs().mean()
         if cfg.smooth_prior > 0:
