@@ -138,3 +138,25 @@ def test_smaller_head_goes_through_babble_train_and_solve_by_configuration_alone
     assert u_hat.min() >= 0 and u_hat.max() <= 1
     achieved = np.stack([observe_mm(face, spec, u) for u in u_hat])
     assert region_errors_mm(achieved, truth)["all"] < 0.5
+
+
+def test_a_handler_thread_solves_with_the_configured_torch_threads(head33):
+    """torch's thread count is per calling thread: the service's handler thread must set it, or
+    each tiny op spins a pool (measured: 24 ms instead of 0.04 ms per amortized frame)."""
+    import threading
+
+    spec, ds, face, model, _ = head33
+    net = InverseNet(spec.expression_ids, 32, 1, spec.start_norm(spec.expression_ids))
+    # 2, not the suite's OMP_NUM_THREADS=1, so that a thread left at its default would show.
+    core = InverseCore(spec, model, net, InverseConfig(threads=2))
+    seen = {}
+
+    def handler():
+        core.solve(np.zeros(33, np.float32))
+        seen["threads"] = torch.get_num_threads()
+
+    th = threading.Thread(target=handler)
+    th.start()
+    th.join(30)
+    torch.set_num_threads(1)
+    assert seen["threads"] == 2
