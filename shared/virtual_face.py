@@ -12,8 +12,8 @@ left, MediaPipe's "left"), y down, z MediaPipe's depth (smaller = nearer the cam
 midpoint between the eye centres, the eye line made horizontal. Millimetres, scaled by a stated
 interpupillary distance (IPD_MM between the eye-contour centroids).
 
-The neutral comes from one MediaPipe FaceMesh run on matplotlib's public-domain Grace Hopper portrait
-(US Navy photograph), stored in shared/virtual_face_neutral.npz so that hosts without mediapipe (the
+The neutral comes from one MediaPipe FaceMesh run on matplotlib's public-domain Grace Hopper
+portrait (US Navy photograph), stored in shared/virtual_face_neutral.npz so that hosts without mediapipe (the
 GPU host) can use the rig; `build_neutral()` remakes that file (`python -m shared.virtual_face`).
 """
 from __future__ import annotations
@@ -218,7 +218,7 @@ def _shapes(g: _Geometry) -> dict[str, np.ndarray]:
         cheek_c = g.eye_c[s] + np.array([0.3 * outward * 20.0, 20.0, 0.0])
         cheek = g.gauss(cheek_c, 14.0) * g.side(s) * (1 - above_eyes) * (1 - g.mask("mouth"))
         out[f"cheekSquint{S}"] = _vec(cheek, (0.0, -3.0, -1.0)) + _vec(lid_lo, (0.0, -1.5, 0.0))
-        # Blink: the upper lid travels down to the lower lid (90 % of the gap), the lower rises a bit.
+        # Blink: the upper lid travels down to the lower lid (90 % of the gap); the lower rises.
         out[f"eyeBlink{S}"] = (_vec(lid_up * gap, (0.0, 0.9, 0.0))
                                + _vec(lid_lo * gap, (0.0, -0.1, 0.0)))
         # Squint: lower lid up a third of the gap, upper lid down a sixth, cheek under the eye up.

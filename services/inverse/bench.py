@@ -7,10 +7,11 @@
    commands, as MediaPipe saw them) are solved, the commands are sent to the twin's face and
    camera, MediaPipe observes the rendered frame, and the achieved error (mm, dataset calibration)
    is reported per region, with the rest pose (doing nothing) and the true commands (the same
-   pose observed again: the detector's own noise) as bounds. (a) descends straight onto the landmarks; (b) gets the blendshape
-   coefficients that best explain the target (bounded least squares on the retargeted rig), and
-   (b) + refine then descends a few steps onto the landmarks. The same three are also scored on
-   virtual targets (sampled blendshape vectors retargeted onto the head): the service's own case.
+   pose observed again: the detector's own noise) as bounds. (a) descends straight onto the
+   landmarks; (b) gets the blendshape coefficients that best explain the target (bounded least
+   squares on the retargeted rig), and (b) + refine then descends a few steps onto the landmarks.
+   The same three are also scored on virtual targets (sampled blendshape vectors retargeted onto
+   the head): the service's own case.
 
 The twin is used here, by the benchmark only; the service never imports it.
 The last line is one JSON object with exactly the keys of `KEYS`.
@@ -324,7 +325,8 @@ def run(args) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"figures": report, "timing": timing,
-                                        "closed_loop": loop, "closed_loop_virtual": virtual, "selfmodel": selfmodel_err,
+                                        "closed_loop": loop, "closed_loop_virtual": virtual,
+                                        "selfmodel": selfmodel_err,
                                         "service_latency": lat,
                                         "config": {k: str(v) for k, v in cfg.__dict__.items()}},
                                        indent=2))

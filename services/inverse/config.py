@@ -1,4 +1,4 @@
-"""Settings of the inverse service and of its two training commands (self-model, inverse network)."""
+"""Settings of the inverse service and of its training commands (self-model, inverse network)."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,8 +1,8 @@
 """The inverse core, pure and testable without Zenoh: blendshape frames -> motor commands.
 
 Models are passed in (`InverseCore(spec, selfmodel, net, cfg)`) or loaded from the checkpoints the
-config names (`InverseCore.from_config`). The solver state is the previous frame's commands: the warm
-start and the smoothness anchor of the descent (the face is where the last frame left it).
+config names (`InverseCore.from_config`). The solver state is the previous frame's commands: the
+warm start and the smoothness anchor of the descent (the face is where the last frame left it).
 """
 from __future__ import annotations
 

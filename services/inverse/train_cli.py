@@ -1,8 +1,8 @@
 """`morpheus train selfmodel | inverse` and `morpheus eval selfmodel`.
 
-    morpheus train selfmodel --data data/babble/morpheus-33-5000.npz      # -> models/inverse/selfmodel.pt
-    morpheus train inverse                                               # -> models/inverse/inverse.pt
-    morpheus train inverse-defaults                                      # both, as shipped
+    morpheus train selfmodel --data data/babble/morpheus-33-5000.npz   # models/inverse/selfmodel.pt
+    morpheus train inverse                                            # models/inverse/inverse.pt
+    morpheus train inverse-defaults                                   # both, as shipped
 
 Each run writes its checkpoint, and a report (JSON and plots) into runs/<what>/<UTC time>/;
 earlier runs are never touched. The last line printed is one JSON object of the headline figures.

@@ -1,4 +1,4 @@
-"""Retargeting: the virtual displacement lands on the robot's own neutral, sized and turned to it."""
+"""Retargeting: the virtual displacement lands on the robot's own neutral, sized and turned."""
 import numpy as np
 import pytest
 

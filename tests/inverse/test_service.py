@@ -1,5 +1,5 @@
-"""The inverse service in its own process, over a real in-process Zenoh router: blendshape frames in,
-motor frames out on the same timeline; bad frames are counted, not fatal."""
+"""The inverse service in its own process, over a real in-process Zenoh router: blendshape frames
+in, motor frames out on the same timeline; bad frames are counted, not fatal."""
 import threading
 import time
 
