@@ -20,7 +20,6 @@ pytestmark = pytest.mark.slow
 SPEC = load_spec()
 SENTENCE = "Kids are sitting by the door, waiting for the rain to stop."
 EMOTIONS = ("happy", "angry", "fear", "disgust")
-TMP_ARGS = {"audio2bs": ["--set", "checkpoint=/tmp/a2b_snap.pt"]}
 UPPER = list(REPORT_REGIONS["brows"]) + list(REPORT_REGIONS["eyes"])
 
 
@@ -28,7 +27,7 @@ UPPER = list(REPORT_REGIONS["brows"]) + list(REPORT_REGIONS["eyes"])
 def performances(tmp_path_factory):
     out = tmp_path_factory.mktemp("perform")
     runs = {}
-    with Performer(SPEC, None, out, echo=lambda _: None, stage_args=TMP_ARGS) as performer:
+    with Performer(SPEC, None, out, echo=lambda _: None) as performer:
         performer.wait_for_face()
         for emotion in EMOTIONS:
             pcm, _ = synthesize_utterance(SENTENCE, emotion, 1.0, "en-us+f3")

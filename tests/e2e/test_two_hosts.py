@@ -87,7 +87,7 @@ def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_pa
                 on("jetson", "actuation", "actuation", "--set", f"ports={ports}"),
                 on("gpu", "recorder", "record", "--output", str(mcap)),
                 on("gpu", "inverse", "inverse"),
-                on("gpu", "audio2bs", "audio2bs", "--set", "checkpoint=/tmp/a2b_snap.pt"),
+                on("gpu", "audio2bs", "audio2bs"),
             ]
             procs += starts
             for p in starts:
