@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--seconds", type=float, default=30.0, help="length of the test speech")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2)
+    # 1: measured here, 2 threads ran 9x slower than 1 while the team's jobs loaded the 2 cores
+    p.add_argument("--threads", type=int, default=1)
 
 
 def speech(seconds: float):

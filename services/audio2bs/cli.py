@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     inf.add_argument("--stream-over", type=float, default=600.0,
                      help="files longer than this (s) are read and decoded in blocks (bounded "
                           "memory; emotion `auto` is then the running estimate)")
-    inf.add_argument("--threads", type=int, default=2)
+    inf.add_argument("--threads", type=int, default=1,
+                     help="torch threads (1 is fastest on a loaded 2-core machine)")
 
 
 def read_audio(path: Path):
