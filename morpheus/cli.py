@@ -48,7 +48,12 @@ def _available() -> dict[str, tuple[str, str]]:
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:
-    parser = argparse.ArgumentParser(prog="morpheus", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="morpheus",
+        description="Morpheus: speech with emotion -> blendshapes -> motor commands -> servos, as "
+                    "Zenoh services. Start with `morpheus perform --text \"Hello.\" --emotion "
+                    "happy` (the whole pipeline on the digital twin); `morpheus <verb> --help` "
+                    "for each verb.")
     parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
     sub = parser.add_subparsers(dest="verb", metavar="<verb>")
     modules = {}
