@@ -85,6 +85,7 @@ def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_pa
             starts = [
                 on("jetson", "twin", "twin", "--set", f"link_dir={twin_dir}", "--set", "fps=10"),
                 on("jetson", "actuation", "actuation", "--set", f"ports={ports}"),
+                on("jetson", "vision", "vision"),
                 on("gpu", "recorder", "record", "--output", str(mcap)),
                 on("gpu", "inverse", "inverse"),
                 on("gpu", "audio2bs", "audio2bs"),
@@ -117,4 +118,5 @@ def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_pa
     assert played, "no servo/state tick from the Jetson carried the GPU side's utterance"
     jaw = [dict(zip(st.motor_ids.tolist(), st.raw.tolist()))[23] for st in played]
     assert np.ptp(jaw) > 10, "the jaw did not move while the sentence played"
-    assert {m.msg.frame_index for m in s.motors}, "no motor frames crossed back for recording"
+    assert {m.msg.frame_index for m in s.motors}, "no motor frames were recorded"
+    assert any(x.msg.face_present for x in s.landmarks), "no landmarks crossed from the Jetson"
