@@ -171,30 +171,43 @@ class Launcher:
             except LaunchError:
                 self.stop_all()
                 raise
-        self.session = open_session(ZenohConfig.client(self.endpoint,
-                                                        config_file=self.zenoh_config))
+        try:
+            self.session = open_session(ZenohConfig.client(self.endpoint,
+                                                            config_file=self.zenoh_config))
+        except BaseException:
+            self.stop_all()  # never leave a router we started running
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
         self.stop_all()
 
     def stop_all(self, timeout: float = 5.0) -> dict[str, int]:
-        """SIGTERM in reverse start order (router last), then SIGKILL after `timeout`."""
+        """SIGTERM every service at once, then the router (so services never lose it first while
+        stopping); SIGKILL whatever is still running after `timeout`."""
         if self.session is not None:
             self.session.close()
             self.session = None
         codes = {}
-        for run in reversed(self.running):
-            if run.proc.poll() is None:
-                run.proc.send_signal(signal.SIGTERM)
-            try:
-                run.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.echo(f"[launcher] {run.spec.name} ignored SIGTERM for {timeout:.0f} s; killing")
-                run.proc.kill()
-                run.proc.wait()
-            run.reader.join(timeout=1)
-            codes[run.spec.name] = run.proc.returncode
+        services = [r for r in self.running if r.spec.name != "router"]
+        routers = [r for r in self.running if r.spec.name == "router"]
+        for group in (services, routers):
+            for run in group:
+                if run.proc.poll() is None:
+                    run.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + timeout
+            for run in group:
+                try:
+                    run.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.echo(f"[launcher] {run.spec.name} ignored SIGTERM for {timeout:.0f} s; "
+                              f"killing")
+                    run.proc.kill()
+                    run.proc.wait()
+                run.reader.join(timeout=1)
+                if run.proc.stdout is not None:
+                    run.proc.stdout.close()
+                codes[run.spec.name] = run.proc.returncode
         self.running.clear()
         return codes
 

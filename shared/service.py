@@ -241,19 +241,29 @@ class Service:
             self.loop()
         finally:
             self.stop_event.set()
-            for obj in [token, queryable, *[s.sub for s in self._subs], *self._pubs]:
-                if obj is not None:
-                    try:
-                        obj.undeclare()
-                    except Exception:
-                        pass
+            # No new input first, then let the handlers in flight finish (bounded: shutdown must
+            # stay within ~2 s), and only then release publishers, hardware and the session.
+            self._undeclare([token, queryable, *[s.sub for s in self._subs]])
             for s in self._subs:
                 s.stop()
+            deadline = time.monotonic() + 1.0
+            for s in self._subs:
+                s.thread.join(timeout=max(0.0, deadline - time.monotonic()))
+            self._undeclare(self._pubs)
             try:
                 self.teardown()
             finally:
                 self.session.close()
                 log.info("%s: stopped", self.name)
+
+    def _undeclare(self, objs) -> None:
+        for obj in objs:
+            if obj is None:
+                continue
+            try:
+                obj.undeclare()
+            except Exception as e:  # already gone with a closing session: nothing left to do
+                log.debug("%s: undeclare failed: %s", self.name, e)
 
     def stop(self) -> None:
         self.stop_event.set()

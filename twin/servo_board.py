@@ -530,14 +530,15 @@ class VirtualHead:
 
 def _serve_head(spec: RobotSpec, link_dir: str, seed: int, positions, targets, ready, stop,
                 parent_pid: int) -> None:
-    """Child process body: the boards, and a copy of their state in shared memory every 2 ms."""
+    """Child process body: the boards, and a copy of their state in shared memory every 5 ms
+    (a 30 fps camera and a 2-raw-unit settle check need no more; each copy advances the sims)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the boards go
     head = VirtualHead(spec, link_dir, seed=seed).start()
     try:
         ready.put(head.ports)
-        while not stop.wait(0.002):
+        while not stop.wait(0.005):
             positions[:] = head.motor_positions_raw()
             targets[:] = head.motor_targets_raw()
             if os.getppid() != parent_pid:  # the twin died without stopping us
@@ -576,13 +577,17 @@ class VirtualHeadProcess:
                                  args=(self.spec, str(self.link_dir), self.seed, self._positions,
                                        self._targets, ready, self._stop, os.getpid()))
         self._proc.start()
-        try:
-            self._ports = ready.get(timeout=self.start_timeout)
-        except queue_mod.Empty:
-            self.stop()
-            raise RuntimeError(f"the virtual boards did not start within {self.start_timeout} s "
-                               f"(exit code {self._proc.exitcode})") from None
-        return self
+        deadline = time.monotonic() + self.start_timeout
+        while True:  # poll, so a child that dies at start is reported at once, not after 30 s
+            try:
+                self._ports = ready.get(timeout=0.2)
+                return self
+            except queue_mod.Empty:
+                code = self._proc.exitcode
+                if code is not None or time.monotonic() > deadline:
+                    self.stop()
+                    raise RuntimeError(f"the virtual boards did not start (exit code {code}); "
+                                       f"is {self.link_dir} writable?") from None
 
     def stop(self) -> None:
         if self._proc is None:
@@ -592,6 +597,11 @@ class VirtualHeadProcess:
         if self._proc.is_alive():
             self._proc.kill()
             self._proc.join()
+            for link in self._ports.values():  # the child's own clean-up never ran
+                try:
+                    os.unlink(link)
+                except OSError:
+                    pass
         self._proc = None
 
     @property

@@ -6,6 +6,7 @@ with `connect` it joins a running deployment (a real head included) and starts n
 """
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -154,26 +155,46 @@ class Performer:
             sub.undeclare()
 
     def _watch_ticks(self, utterance_id: str, ticks: list):
-        def on_state(sample):
+        """Collect servo/state ticks that carry `utterance_id` into `ticks`. The Zenoh callback
+        only queues the bytes; `_drain` decodes them on the caller's thread."""
+        raw: collections.deque = collections.deque()
+        sub = self.session.declare_subscriber(self.keys.servo_state,
+                                              lambda s: raw.append(s.payload.to_bytes()))
+        self._pending = (raw, utterance_id, ticks)
+        return sub
+
+    def _drain(self) -> None:
+        raw, utterance_id, ticks = self._pending
+        while raw:
             try:
-                st = ServoState.decode(sample.payload.to_bytes())
+                st = ServoState.decode(raw.popleft())
             except ValueError:
-                return
+                continue
             if st.utterance_id == utterance_id:
                 ticks.append(st)
 
-        return self.session.declare_subscriber(self.keys.servo_state, on_state)
-
     def _wait_played(self, t0: int, speech: Speech, tail_s: float, ticks: list, progress) -> None:
         end = t0 + int((speech.duration_s + tail_s) * 1e9)
-        while now_ns() < end:
+        quiet_since, last_n, cap = None, -1, end + int(10e9)
+        while True:
+            self._drain()
+            now = now_ns()
             if self.launcher is not None:
                 try:
                     self.launcher.check()
                 except LaunchError as e:
                     raise StageError(f"a stage died mid-utterance: {e}") from e
             if progress is not None:
-                progress(max(0.0, (now_ns() - t0) / 1e9), bool(ticks))
+                progress(max(0.0, (now - t0) / 1e9), bool(ticks))
+            if now >= end:
+                # Past the nominal end, keep going while ticks still carry the utterance (its
+                # start may have been chosen later than we assumed, as with t0 = 0).
+                if len(ticks) != last_n:
+                    last_n, quiet_since = len(ticks), now
+                elif ticks and now - quiet_since > 0.3e9:
+                    break
+                if now > cap:
+                    break
             time.sleep(0.05)
         if not ticks:
             raise StageError("the head never played the utterance: no servo/state tick "
@@ -201,6 +222,7 @@ class Performer:
                 pub.put(PcmChunk(stream_id, seq, speech.sample_rate, speech.pcm[i:i + n],
                                  final=i + n >= len(speech.pcm), emotion=emotion,
                                  intensity=intensity, style=style, t0_ns=t0).encode())
+                self._drain()
                 if progress is not None:
                     progress((now_ns() - t0) / 1e9, bool(ticks))
             self._wait_played(t0, speech, tail_s, ticks, progress)

@@ -27,7 +27,11 @@ def stage_latencies(s: Session, utterance_id: str) -> dict:
     out: dict = {}
     if utt is not None and bs:
         out["audio2bs_first_frame"] = stats_ms([min(b.stamp_ns for b in bs.values()) - utt.stamp_ns])
-    out["inverse_per_frame"] = stats_ms([mo[k].stamp_ns - bs[k].stamp_ns for k in mo if k in bs])
+    # Motor frames carry their blendshape frame's source stamp, so the inverse stage is measured
+    # by when the recorder received each (one clock, one process).
+    bs_rx = {b.msg.frame_index: b.log_ns for b in s.blendshapes}
+    mo_rx = {f.msg.frame_index: f.log_ns for f in s.motors}
+    out["inverse_per_frame"] = stats_ms([mo_rx[k] - bs_rx[k] for k in mo_rx if k in bs_rx])
     # Actuation: from a motor frame being both received and due to the first tick that plays it.
     ticks = [x.msg for x in s.servo if x.msg.utterance_id == utterance_id]
     lags = []

@@ -53,6 +53,7 @@ class ActuationCore:
         self.timeline = Timeline(cfg.max_utterances, cfg.max_queue_frames)
         self.held: dict[int, float] = {}  # last good frame target per motor (normalized)
         self.live: MotorFrame | None = None  # newest live frame not yet applied
+        self.live_utterance = ""  # id of the live stream being played, while it is fresh
         self.live_stamp = -1
         self.last_fresh_ns: int | None = None
         self.estop: Estop | None = None
@@ -88,6 +89,11 @@ class ActuationCore:
     def on_estop(self, msg: Estop) -> None:
         if msg.stop:
             self.estop = msg
+            # What was queued before the stop must not resume part-way on release: after it the
+            # head eases to its start pose until fresh frames arrive.
+            self.timeline.utterances.clear()
+            self.live, self.live_utterance = None, ""
+            self.held.clear()
             log.warning("e-stop from %r (%s)%s", msg.source, msg.reason or "no reason",
                         ": pulses cut" if msg.cut_pulses else ": holding")
         elif self.estop is not None:
@@ -116,10 +122,17 @@ class ActuationCore:
             f, self.live = self.live, None
             self.held.update({int(i): float(v) for i, v in zip(f.motor_ids, f.targets)})
             self.last_fresh_ns = now_ns
+            self.live_utterance = f.utterance_id
             utterance_id = utterance_id or f.utterance_id
 
         fresh = (self.last_fresh_ns is not None
                  and now_ns - self.last_fresh_ns <= self.watchdog_ns)
+        if not utterance_id and fresh and self.live_utterance:
+            # 30 fps live frames into 50 Hz ticks: the ticks between two frames still play the
+            # stream, so they carry its id (the recording and perform count them).
+            utterance_id = self.live_utterance
+        if not fresh:
+            self.live_utterance = ""
         if not fresh and self.held:
             log.info("watchdog: no fresh frame for %.2f s, easing to the start pose",
                      self.cfg.watchdog_s)

@@ -28,15 +28,20 @@ class InverseService(Service):
         self.core.warm_up()  # the first solve pays torch's lazy set-up (~1 s measured): not live
         self._lock = threading.Lock()
         self._solve_ms: deque[float] = deque(maxlen=1000)  # the last 1000 frames
+        self._last_utterance: str | None = None
 
     def setup(self) -> None:
         self.out = self.publisher(self.keys.motors, MotorFrame)
-        # Utterance frames are due ahead of time, so none may be dropped in a burst: a queue of
-        # 64 frames (~2 s at 30 fps) before the oldest is dropped.
-        # A whole utterance arrives at once (300 frames for 10 s): the queue must hold it all.
+        # Utterance frames are due ahead of time and a whole utterance arrives at once (300 frames
+        # for 10 s): none may be dropped, so the queue holds minutes of frames.
         self.subscribe(self.keys.blendshapes, BlendshapeFrame, self.on_frame, queue_size=4096)
 
     def on_frame(self, msg: BlendshapeFrame, meta: SampleMeta) -> None:
+        # The warm start and smoothness anchor belong to one utterance: a new one starts from rest
+        # rather than from the last pose of another.
+        if msg.utterance_id != self._last_utterance or msg.frame_index == 0:
+            self.core.reset()
+            self._last_utterance = msg.utterance_id
         t = time.perf_counter()
         u = self.core.solve(msg.coeffs, self.core.cfg.live_solver if msg.live else None)
         ms = (time.perf_counter() - t) * 1e3
@@ -44,7 +49,10 @@ class InverseService(Service):
             self._solve_ms.append(ms)
         self.out.put(MotorFrame(utterance_id=msg.utterance_id, frame_index=msg.frame_index,
                                 motor_ids=self.core.motor_ids, targets=u, t0_ns=msg.t0_ns,
-                                fps=msg.fps, live=msg.live, final=msg.final))
+                                fps=msg.fps, live=msg.live, final=msg.final,
+                                # stamped once, at the source: actuation's staleness check then
+                                # counts every hop since audio2bs, not only the last one
+                                stamp_ns=msg.stamp_ns))
 
     def extra_status(self) -> dict:
         with self._lock:
