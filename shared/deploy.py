@@ -19,6 +19,8 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from shared.keys import ROOT, Keys
+
 ROUTER_PORT = 7447  # local clients (plain TCP, authenticated)
 LINK_PORT = 7448  # router-to-router link between hosts (TLS)
 
@@ -55,7 +57,7 @@ def acl(robot: str, host: str) -> dict:
     """The access_control section of `host`'s router."""
     other = "jetson" if host == "gpu" else "gpu"
     local = [i for i, h in IDENTITY_HOST.items() if h == host]
-    root = "morpheus/**"
+    root = f"{ROOT}/**"
     rules = [
         {"id": "observe", "permission": "allow", "flows": ["ingress", "egress"],
          "messages": _ALL_MESSAGES_IN, "key_exprs": [root]},
@@ -71,12 +73,12 @@ def acl(robot: str, host: str) -> dict:
         if PUBLISHES[ident]:
             rules.append({"id": f"publish-{ident}", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put"],
-                          "key_exprs": [f"morpheus/{robot}/{s}" for s in PUBLISHES[ident]]})
+                          "key_exprs": [Keys(robot).stream(s) for s in PUBLISHES[ident]]})
             subjects.append({"id": ident, "usernames": [ident]})
             policies.append({"rules": [f"publish-{ident}"], "subjects": [ident]})
     rules.append({"id": f"from-{other}", "permission": "allow", "flows": ["ingress"],
                   "messages": ["put"],
-                  "key_exprs": [f"morpheus/{robot}/{s}" for s in host_streams(other)]})
+                  "key_exprs": [Keys(robot).stream(s) for s in host_streams(other)]})
     policies.append({"rules": [f"from-{other}"], "subjects": [f"{other}-router"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -36,11 +36,12 @@ def run(args) -> int:
     from morpheus.perform.session import load_session
     from services.audio2bs.say_cli import synthesize_utterance
     from shared.robot_spec import load_spec
+    from shared.speech import SAMPLE_RATE
 
     spec = load_spec()
     out = Path(args.out or tempfile.mkdtemp(prefix="morpheus-bench-e2e-"))
     pcm, _ = synthesize_utterance(args.text, args.emotion, 1.0, "en-us+f3")
-    speech = Speech(pcm, 16000, args.text)
+    speech = Speech(pcm, SAMPLE_RATE, args.text)
     live, utt, ids = [], [], {"live": [], "utterance": []}
     with Performer(spec, None, out, echo=lambda _: None) as performer:
         performer.wait_for_face()

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.emotions import EMOTION_CONTROLS
+from shared.speech import SAMPLE_RATE
 
 log = logging.getLogger("morpheus.perform")
 
@@ -51,12 +52,12 @@ def load_wav(path: str) -> tuple[np.ndarray, int]:
     import librosa
 
     try:
-        audio, sr = librosa.load(path, sr=16000, mono=True)
+        audio, sr = librosa.load(path, sr=SAMPLE_RATE, mono=True)
     except Exception as e:  # librosa/soundfile raise many kinds for unreadable files
         raise ValueError(f"cannot read {path} as audio ({e}); give a wav/flac/ogg file") from e
     if audio.size == 0:
         raise ValueError(f"{path} holds no audio")
-    return (np.clip(audio, -1, 1) * 32767).astype(np.int16), 16000
+    return (np.clip(audio, -1, 1) * 32767).astype(np.int16), SAMPLE_RATE
 
 
 def speech_for(args):
@@ -70,7 +71,7 @@ def speech_for(args):
     # With --emotion auto the speech is spoken neutrally and audio2bs must hear the emotion.
     prosody_emotion = "neutral" if args.emotion == "auto" else args.emotion
     pcm, _ = synthesize_utterance(args.text, prosody_emotion, args.intensity, args.voice)
-    return Speech(pcm, 16000, args.text)
+    return Speech(pcm, SAMPLE_RATE, args.text)
 
 
 def mm_per_px_from_models() -> float | None:

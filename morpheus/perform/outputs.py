@@ -11,8 +11,8 @@ from morpheus.perform.report import dropped_frames, stage_latencies, write_motor
 from morpheus.perform.session import Session, blendshape_matrix
 from shared.face_regions import REPORT_REGIONS, region_errors_mm
 from shared.robot_spec import RobotSpec
+from shared.speech import FPS
 
-FPS = 30.0
 
 
 def write_wav(path: Path, pcm: np.ndarray, sample_rate: int) -> Path:

@@ -16,7 +16,7 @@ import numpy as np
 
 from services.actuation.config import ActuationConfig
 from shared.messages import FacePosition
-from shared.robot_spec import RobotSpec
+from shared.robot_spec import Role, RobotSpec
 
 log = logging.getLogger("morpheus.actuation.life")
 
@@ -27,18 +27,25 @@ class Life:
         self.rng = np.random.default_rng(cfg.seed)
         ids = set(spec.motor_ids)
 
-        def have(mid: int, what: str) -> int | None:
-            if mid and mid in ids:
+        def have(mid: int, what: str, role: Role | None = None) -> int | None:
+            if mid and mid in ids and (role is None or spec.motor(mid).role == role):
                 return mid
-            if mid:
+            if mid in ids:
+                # Another head may number its motors otherwise: never drive a motor whose spec
+                # role is not the job (an expression motor as "gaze", say).
+                log.warning("life: motor %d of %s has role %s, not %s: %s is off; set the %s "
+                            "motor in the actuation config", mid, spec.robot_id,
+                            spec.motor(mid).role.value, role.value if role else "?", what, what)
+            elif mid:
                 log.info("life: no motor %d for %s on %s; that part is off", mid, what,
                          spec.robot_id)
             return None
 
-        self.gx, self.gy = have(cfg.gaze_x_motor, "gaze x"), have(cfg.gaze_y_motor, "gaze y")
-        self.nyaw = have(cfg.neck_yaw_motor, "neck yaw")
-        self.npitch = tuple(m for m in (have(i, "neck pitch") for i in cfg.neck_pitch_motors)
-                            if m is not None)
+        self.gx = have(cfg.gaze_x_motor, "gaze x", Role.GAZE)
+        self.gy = have(cfg.gaze_y_motor, "gaze y", Role.GAZE)
+        self.nyaw = have(cfg.neck_yaw_motor, "neck yaw", Role.NECK)
+        self.npitch = tuple(m for m in (have(i, "neck pitch", Role.NECK)
+                                        for i in cfg.neck_pitch_motors) if m is not None)
         self.start = {m.id: m.start_norm for m in spec.motors}
         self.blink = {mid: v for mid, v in cfg.blink_closed_ids().items() if have(mid, "blink")}
         # How long a lid takes to close at its speed limit: the blink holds "closed" that long.

@@ -46,6 +46,8 @@ class Audio2BS:
         import torch
 
         torch.set_num_threads(threads)
+        self.threads = threads
+        self._tls = threading.local()
         self.net = net.eval()
         self.cfg = net.cfg
         self.mean, self.std = mean.astype(np.float32), std.astype(np.float32)
@@ -55,6 +57,16 @@ class Audio2BS:
         # decoder context: each layer looks attn_past back and attn_future ahead
         self.dec_past = self.cfg.n_layers * self.cfg.attn_past
         self.dec_future = self.cfg.n_layers * self.cfg.attn_future
+
+    def ensure_threads(self) -> None:
+        """torch's intra-op thread count is per calling thread: the service's worker threads
+        would otherwise run at the default (measured in the inverse service: 24 ms against
+        0.04 ms per solve)."""
+        if not getattr(self._tls, "set", False):
+            import torch
+
+            torch.set_num_threads(self.threads)
+            self._tls.set = True
 
     @classmethod
     def load(cls, path: Path | str = DEFAULT_CHECKPOINT, **kw) -> "Audio2BS":
@@ -103,6 +115,7 @@ class Audio2BS:
         x, warnings = self.prepare(pcm, rate)
         feats = self._norm(F.clip_features(x)).astype(np.float32)  # (K, 256)
         K = len(feats)
+        self.ensure_threads()
         with self.lock, torch.no_grad():
             xt = torch.from_numpy(feats)[None]
             mask = torch.ones(1, K)
@@ -262,6 +275,7 @@ class Stream:
         net, cfg = self.m.net, self.m.cfg
         self._new_features(final)
         inten, style = self._tensors
+        self.m.ensure_threads()
         with self.m.lock, torch.no_grad():
             if self.feat.end > self.emo_done:  # emotion: causal, every available frame
                 w0 = max(0, self.emo_done - self.emo_past)

@@ -10,13 +10,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from services.audio2bs.config import Audio2BSConfig
 from services.audio2bs.features import AudioError
 from services.audio2bs.runtime import Audio2BS, Stream
+from shared.blendshapes import NUM_BLENDSHAPES
 from shared.messages import BlendshapeFrame, PcmChunk, Utterance
 from shared.service import Service
 from shared.wire import now_ns
@@ -31,6 +32,9 @@ class _StreamState:
     t0_ns: int
     last_seen: float
     sent: int = 0
+    # The worker (chunks) and the reaper (quiet streams) both drive a stream: one at a time.
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    closed: bool = False
 
 
 class Audio2BSService(Service):
@@ -90,16 +94,19 @@ class Audio2BSService(Service):
                         msg.stream_id, st.next_seq, msg.seq)
         st.next_seq = msg.seq + 1
         st.last_seen = time.monotonic()
-        try:
-            frames = st.stream.push(msg.pcm) if len(msg.pcm) else np.zeros((0, 33), np.float32)
-            tail = st.stream.finish() if msg.final else None
-        except AudioError as e:
-            self.counters.inc("bad_audio", self.keys.pcm)
-            log.warning("stream %s: %s; closing it", msg.stream_id, e)
-            tail = st.stream.finish()
-            frames = np.zeros((0, 33), np.float32)
-            msg.final = True
-        self._publish(msg.stream_id, st, frames, tail)
+        with st.lock:
+            if st.closed:  # the reaper closed it just now: this chunk starts nothing
+                return
+            try:
+                frames = (st.stream.push(msg.pcm) if len(msg.pcm)
+                          else np.zeros((0, NUM_BLENDSHAPES), np.float32))
+                tail = st.stream.finish() if msg.final else None
+            except AudioError as e:
+                self.counters.inc("bad_audio", self.keys.pcm)
+                log.warning("stream %s: %s; closing it", msg.stream_id, e)
+                tail = st.stream.finish()
+                frames = np.zeros((0, NUM_BLENDSHAPES), np.float32)
+            self._publish(msg.stream_id, st, frames, tail)
 
     def _publish(self, sid: str, st: _StreamState, frames: np.ndarray, tail) -> None:
         rows = frames if tail is None else np.concatenate([frames, tail])
@@ -111,6 +118,7 @@ class Audio2BSService(Service):
                                          final=final and i == len(rows) - 1))
             st.sent += 1
         if final:
+            st.closed = True
             with self._streams_lock:
                 self.streams.pop(sid, None)
             log.info("stream %s: ended after %d frames", sid, st.sent)
@@ -123,9 +131,13 @@ class Audio2BSService(Service):
                 stale = [(k, s) for k, s in self.streams.items()
                          if now - s.last_seen > self.config.stream_timeout_s]
             for sid, st in stale:
-                log.warning("stream %s: no chunk for %.1f s; closing it", sid,
-                            self.config.stream_timeout_s)
-                self._publish(sid, st, np.zeros((0, 33), np.float32), st.stream.finish())
+                with st.lock:
+                    if st.closed:
+                        continue
+                    log.warning("stream %s: no chunk for %.1f s; closing it", sid,
+                                self.config.stream_timeout_s)
+                    self._publish(sid, st, np.zeros((0, NUM_BLENDSHAPES), np.float32),
+                                  st.stream.finish())
 
 
 def build_service(spec, zenoh, cfg: Audio2BSConfig) -> Audio2BSService:
