@@ -141,3 +141,8 @@ def test_restarting_the_router_the_services_reconnect_by_themselves(head):
     finally:
         stop.set()
         streamer.join()
+    # Every service declared its liveliness token again on the new router.
+    from tests.support.fabric import is_alive
+
+    for name in ("recorder", "twin", "actuation", "inverse"):
+        assert is_alive(launcher.session, KEYS.alive(name)), f"{name} is not alive again"
