@@ -100,6 +100,8 @@ class OpenCVSource:
         except SourceError as e:  # not fatal: the service keeps reopening it
             log.warning("%s", e)
 
+    READ_TIMEOUT_MS = 2000
+
     def reopen(self) -> None:
         import cv2
 
@@ -112,6 +114,9 @@ class OpenCVSource:
         if self.width and self.height:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
+        # A stalled V4L2 device would otherwise block read() for good: bound it, so a lost camera
+        # is reported and reopened (backends without the property ignore it).
+        cap.set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, self.READ_TIMEOUT_MS)
         self._cap = cap
 
     def read(self, timeout: float) -> Frame | None:
