@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.checkpoints import load_checkpoint as shared_load_checkpoint
 from services.audio2bs import features as F
 from services.audio2bs.corpus import Split
 from services.audio2bs.model import ModelConfig
@@ -277,8 +278,11 @@ def save_checkpoint(path: Path, net, cfg: TrainConfig, mean, std, step: int, his
     path.parent.mkdir(parents=True, exist_ok=True)
     ck = {"kind": CHECKPOINT_KIND, "version": CHECKPOINT_VERSION,
           "model_config": config_dict(net.cfg), "train_config": _train_config_dict(cfg),
-          "state_dict": net.state_dict(), "norm_mean": np.asarray(mean, np.float32),
-          "norm_std": np.asarray(std, np.float32), "step": step, "history": history,
+          # tensors, not numpy arrays: checkpoints load with weights_only=True
+          "state_dict": net.state_dict(),
+          "norm_mean": torch.from_numpy(np.asarray(mean, np.float32).copy()),
+          "norm_std": torch.from_numpy(np.asarray(std, np.float32).copy()), "step": step,
+          "history": history,
           "git": git_revision(), **(extra or {})}
     if optimizer is not None:
         ck["optimizer"] = optimizer.state_dict()
@@ -290,23 +294,8 @@ def save_checkpoint(path: Path, net, cfg: TrainConfig, mean, std, step: int, his
 
 
 def load_checkpoint(path: Path) -> dict:
-    import torch
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no audio2bs checkpoint at {path}; train one with `morpheus "
-                                f"train audio2bs` or pass --checkpoint")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # torch raises many types for a corrupt file
-        raise ValueError(f"{path} is not a readable torch checkpoint ({e}); retrain or re-fetch "
-                         f"it") from e
-    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-        raise ValueError(f"{path} is not an audio2bs checkpoint")
-    if ck.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path} has checkpoint version {ck.get('version')}, this build reads "
-                         f"{CHECKPOINT_VERSION}; retrain with `morpheus train audio2bs`")
-    return ck
+    return shared_load_checkpoint(path, CHECKPOINT_KIND, CHECKPOINT_VERSION,
+                                  "morpheus train audio2bs")
 
 
 def build_net(ck: dict):

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from shared.checkpoints import load_checkpoint as shared_load_checkpoint
 from shared.babble_dataset import BabbleDataset
 from shared.face_regions import LOWER_FACE, UPPER_FACE, region_errors_mm
 from shared.messages import NUM_LANDMARKS
@@ -110,20 +111,7 @@ def save_checkpoint(path: str | Path, kind: str, args: dict, state: dict, meta: 
 
 
 def load_checkpoint(path: str | Path, kind: str, remedy: str) -> dict:
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"no checkpoint at {path}; make one with `{remedy}`")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, OSError) as e:
-        raise CheckpointError(f"{path} is not a readable torch checkpoint ({e}); remake it with "
-                              f"`{remedy}`") from e
-    if not isinstance(ck, dict) or ck.get("kind") != kind:
-        raise CheckpointError(f"{path} is not a {kind} checkpoint; remake it with `{remedy}`")
-    if ck.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path} has checkpoint version {ck.get('version')}, this build "
-                              f"reads {CHECKPOINT_VERSION}; remake it with `{remedy}`")
-    return ck
+    return shared_load_checkpoint(path, kind, CHECKPOINT_VERSION, remedy, CheckpointError)
 
 
 def check_spec(meta: dict, spec: RobotSpec | None, path, motor_ids: tuple[int, ...]) -> None:
