@@ -6,6 +6,7 @@ checkpoint is a dict with a `kind` and a `version`, checked here."""
 from __future__ import annotations
 
 import pickle
+import re
 from pathlib import Path
 
 
@@ -20,7 +21,11 @@ def load_checkpoint(path: str | Path, kind: str, version: int, remedy: str,
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:
-        raise error(f"{path} is not a readable checkpoint ({e}); remake it with `{remedy}`") from e
+        code = re.search(r"Unsupported global: GLOBAL [\w.]+", str(e))
+        reason = (f"it holds code, not only data: {code.group(0)}" if code
+                  else str(e).strip().splitlines()[0][:200])
+        raise error(f"{path} is not a readable checkpoint ({reason}); remake it with "
+                    f"`{remedy}`") from e
     if not isinstance(ck, dict) or ck.get("kind") != kind:
         raise error(f"{path} is not a {kind} checkpoint; remake it with `{remedy}`")
     if ck.get("version") != version:
