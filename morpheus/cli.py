@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import sys
+
+from shared.commands._dispatch import installed
 
 # verb -> (module, one-line help). Nested verbs ("bench transport") are handled by the module.
 VERBS: dict[str, tuple[str, str]] = {
@@ -36,15 +37,7 @@ VERBS: dict[str, tuple[str, str]] = {
 
 def _available() -> dict[str, tuple[str, str]]:
     """The verbs whose module is installed (a Jetson install has no audio2bs, say)."""
-    verbs = {}
-    for verb, (mod, help_) in VERBS.items():
-        try:
-            found = importlib.util.find_spec(mod) is not None
-        except ModuleNotFoundError:
-            found = False
-        if found:
-            verbs[verb] = (mod, help_)
-    return verbs
+    return {verb: entry for verb, entry in VERBS.items() if installed(entry[0])}
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:

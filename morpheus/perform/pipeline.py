@@ -25,6 +25,7 @@ from shared.zenoh_config import ZenohConfig, open_session
 
 log = logging.getLogger("morpheus.perform")
 STAGES = ("recorder", "twin", "actuation", "vision", "inverse", "audio2bs")
+PORTS_FILE = "actuation-ports.toml"
 
 
 class StageError(RuntimeError):
@@ -59,10 +60,11 @@ def _stage_args(stage: str, spec_path: str | None, out: Path, twin_dir: Path,
     if stage == "recorder":
         args += ["--output", str(out / "session.mcap"), "--robot-id", spec.robot_id]
     elif stage == "twin":
-        args += ["--set", f"link_dir={twin_dir}"]
+        # The twin writes its boards' port map as an actuation config: actuation reads it, so
+        # nothing here needs to know how the twin names its ports (daisy chains included).
+        args += ["--set", f"link_dir={twin_dir}", "--set", f"ports_file={twin_dir / PORTS_FILE}"]
     elif stage == "actuation":
-        ports = ",".join(f"{b.name}={twin_dir / b.name}" for b in spec.boards)
-        args += ["--set", f"ports={ports}"]
+        args += ["--config", str(twin_dir / PORTS_FILE)]
     return args + extra.get(stage, [])
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from shared import messages as m
-from shared.keys import Keys
+from shared.keys import STREAMS, Keys
 from shared.messages import DecodeError
 
 
@@ -46,7 +46,7 @@ def load_session(paths: str | Path | list, robot_id: str) -> Session:
     from shared.recording.reader import open_messages
 
     keys = Keys(robot_id)
-    by_topic = {keys.stream(suffix): (attr, keys_schema(suffix)) for suffix, attr in _STREAMS.items()}
+    by_topic = {keys.stream(suffix): (attr, STREAMS[suffix]) for suffix, attr in _STREAMS.items()}
     session = Session()
     for rec in open_messages(paths, topics=list(by_topic)):
         attr, schema = by_topic[rec.topic]
@@ -59,12 +59,6 @@ def load_session(paths: str | Path | list, robot_id: str) -> Session:
     for attr in _STREAMS.values():
         getattr(session, attr).sort(key=lambda s: s.msg.stamp_ns)
     return session
-
-
-def keys_schema(suffix: str):
-    from shared.keys import STREAMS
-
-    return STREAMS[suffix]
 
 
 def blendshape_matrix(session: Session) -> np.ndarray:

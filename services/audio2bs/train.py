@@ -194,7 +194,6 @@ def norm_stats(split: Split) -> tuple[np.ndarray, np.ndarray]:
 # -- loss ------------------------------------------------------------------------------------
 
 def _masked_mse(pred, target, mask):
-    import torch
 
     m = mask[..., None]
     return ((pred - target) ** 2 * m).sum() / (m.sum() * pred.shape[-1]).clamp_min(1.0)

@@ -8,14 +8,18 @@ import importlib
 import importlib.util
 
 
+def installed(module: str) -> bool:
+    """Whether `module` can be imported here (a Jetson install has no audio2bs, say)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # its parent package is not installed
+        return False
+
+
 def _providers(modules: tuple[str, ...]):
     for name in modules:
-        try:
-            if importlib.util.find_spec(name) is None:
-                continue
-        except ModuleNotFoundError:
-            continue
-        yield importlib.import_module(name)
+        if installed(name):
+            yield importlib.import_module(name)
 
 
 def make_verb(verb: str, attr: str, modules: tuple[str, ...]):

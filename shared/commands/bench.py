@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 
 import importlib
-import importlib.util
+
+from shared.commands._dispatch import installed
 
 # name -> (module with add_arguments(p) and run(args), one-line help). Imported lazily: each
 # benchmark's module pulls in its service's heavy dependencies only when it runs.
@@ -23,18 +24,11 @@ BENCHES: dict[str, tuple[str, str]] = {
 }
 
 
-def _installed(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:  # the parent package is not installed (a Jetson has no audio2bs)
-        return False
-
-
 def add_arguments(p) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter  # keep the examples' lines
     sub = p.add_subparsers(dest="bench", metavar="<name>", required=True)
     for name, (module, help_) in BENCHES.items():
-        if not _installed(module):
+        if not installed(module):
             continue
         bp = sub.add_parser(name, help=help_)
         bp.set_defaults(_bench_module=module, _bench_error=None)

@@ -36,7 +36,7 @@ def test_training_reduces_the_reconstruction_losses(tiny_corpus, tmp_path):
 def test_a_resumed_run_ends_where_an_unbroken_run_ends(tiny_corpus, tmp_path):
     tr, te = tiny_corpus
     cfg = _cfg(steps=12, eval_every=4, checkpoint_every=4)
-    a = train(tr, te, cfg, tmp_path / "a", progress=False)
+    train(tr, te, cfg, tmp_path / "a", progress=False)
     part = train(tr, te, cfg, tmp_path / "b", progress=False, stop_after=8)
     assert part["step"] == 8 and not (tmp_path / "b" / "final.pt").exists()
     b = train(tr, te, cfg, tmp_path / "b", progress=False, resume=True)

@@ -2,7 +2,6 @@
 parses with the real `morpheus` CLI, every config file they name is generated and loads in Zenoh,
 and the devices passed through are the robot spec's serial ports."""
 import json
-import shlex
 from pathlib import Path
 
 import pytest

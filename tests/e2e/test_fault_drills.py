@@ -76,12 +76,12 @@ def _stream_live(session, stop: threading.Event, utt: str):
 @pytest.fixture
 def head(tmp_path: Path):
     twin_dir = tmp_path / "ports"
-    ports = ",".join(f"{b.name}={twin_dir / b.name}" for b in SPEC.boards)
+    ports_file = tmp_path / "actuation-ports.toml"  # written by the twin, read by actuation
     with Launcher(SPEC.robot_id, f"tcp/127.0.0.1:{free_port()}", echo=lambda _: None) as launcher:
         launcher.start(service_spec("recorder", ["--output", str(tmp_path / "drill.mcap")]))
-        launcher.start(service_spec("twin", ["--set", f"link_dir={twin_dir}",
-                                             "--set", "fps=10"]))
-        launcher.start(service_spec("actuation", ["--set", f"ports={ports}"]))
+        launcher.start(service_spec("twin", ["--set", f"link_dir={twin_dir}", "--set", "fps=10",
+                                             "--set", f"ports_file={ports_file}"]))
+        launcher.start(service_spec("actuation", ["--config", str(ports_file)]))
         launcher.start(service_spec("inverse"))
         yield launcher, tmp_path / "drill.mcap"
 

@@ -73,7 +73,7 @@ def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_pa
                                            *ident, *local])
 
         twin_dir = tmp_path / "ports"
-        ports = ",".join(f"{b.name}={twin_dir / b.name}" for b in SPEC.boards)
+        ports_file = tmp_path / "actuation-ports.toml"  # written by the twin
         procs: list[Proc] = []
         try:
             for host in ("gpu", "jetson"):
@@ -82,9 +82,12 @@ def test_a_sentence_crosses_two_hosts_and_a_stranger_cannot_move_the_head(tmp_pa
                 procs.append(r)
                 r.wait_for("router ready", 30)
             mcap = tmp_path / "gpu.mcap"
+            twin = on("jetson", "twin", "twin", "--set", f"link_dir={twin_dir}", "--set", "fps=10",
+                      "--set", f"ports_file={ports_file}")
+            procs.append(twin)
+            twin.wait_for("running for robot")  # its port map exists from then on
             starts = [
-                on("jetson", "twin", "twin", "--set", f"link_dir={twin_dir}", "--set", "fps=10"),
-                on("jetson", "actuation", "actuation", "--set", f"ports={ports}"),
+                on("jetson", "actuation", "actuation", "--config", str(ports_file)),
                 on("jetson", "vision", "vision"),
                 on("gpu", "recorder", "record", "--output", str(mcap)),
                 on("gpu", "inverse", "inverse"),
