@@ -5,8 +5,9 @@ The phonemes come out as `espeak.Phoneme`s named with the espeak-ng mnemonics th
 target from a real voice as from the synthesizer. The aligner is pocketsphinx 5 (its wheel ships
 the en-us acoustic model, the CMU dictionary and a phone language model, so nothing is fetched):
 a first pass finds the words (with optional silences between them), a second pass the phones
-inside them. Silences are gaps: only spoken phones are returned, and the time between them is
-silence to `ground_truth` (its rest pose wins where nothing speaks).
+inside them. Every gap between the spoken phones, and before and after them, becomes a pause
+phoneme "_", as espeak-ng emits "_:" for its pauses: `ground_truth`'s silence viseme then closes
+the mouth there, where a bare gap would leave it to the neighbouring phones' dominance tails.
 
 A transcript with a word the dictionary lacks cannot be force-aligned; the aligner then falls back
 to phone recognition (no transcript: what the phone language model hears), warns, and marks the
@@ -75,7 +76,7 @@ class AlignConfig:
 
 @dataclass(frozen=True)
 class Alignment:
-    phonemes: tuple[Phoneme, ...]  # spoken phones only; the gaps are silence
+    phonemes: tuple[Phoneme, ...]  # spoken phones and "_" pauses, covering the whole clip
     words: tuple[tuple[str, float, float], ...]  # (word, start s, end s), silences left out
     method: str  # "forced" (to the transcript) or "phones" (phone recognition fallback)
     unknown_words: tuple[str, ...] = field(default=())
@@ -121,19 +122,33 @@ class Aligner:
                                allphone=get_model_path("en-us/en-us-phone.lm.bin"),
                                lw=config.phone_lw)
         self._lock = threading.Lock()
+        self._duration = 0.0  # of the clip being aligned (under the lock)
 
     def unknown(self, words: list[str]) -> list[str]:
         """The words the pronunciation dictionary does not have."""
         return [w for w in words if self._words.lookup_word(w) is None]
 
+    def _split_compounds(self, words: list[str]) -> list[str]:
+        """A hyphenated word the dictionary lacks as its parts, when it has them all
+        ("re-enter", "call-forward": the prompts' transcripts have many)."""
+        out = []
+        for w in words:
+            parts = [x for x in w.split("-") if x]
+            if "-" in w and self.unknown([w]) and len(parts) > 1 and not self.unknown(parts):
+                out += parts
+            else:
+                out.append(w)
+        return out
+
     def align(self, pcm16k: np.ndarray, text: str) -> Alignment:
         """Time the phones of `text` in `pcm16k` (float mono at 16 kHz)."""
         if len(pcm16k) < SAMPLE_RATE // 10:
             raise AlignmentError(f"{len(pcm16k)} samples is under 0.1 s: nothing to align")
-        words = normalise_text(text)
+        words = self._split_compounds(normalise_text(text))
         missing = self.unknown(words)
         buf = _to_int16_bytes(pcm16k)
         with self._lock:
+            self._duration = len(pcm16k) / SAMPLE_RATE
             if words and not missing:
                 out = self._forced(buf, words)
                 if out is not None:
@@ -165,7 +180,7 @@ class Aligner:
                           (w.start + w.duration) / _FRAMES_PER_S + _ONSET_OFFSET_S))
             for p in w:
                 phones.append(self._phoneme(p.name, p.start, p.duration))
-        return Alignment(tuple(p for p in phones if p is not None), tuple(spans), "forced")
+        return Alignment(_with_pauses(phones, self._duration), tuple(spans), "forced")
 
     def _recognise(self, buf: bytes, missing: tuple[str, ...]) -> Alignment:
         d = self._phones
@@ -174,7 +189,7 @@ class Aligner:
         d.end_utt()
         phones = [self._phoneme(s.word, s.start_frame, s.end_frame - s.start_frame + 1)
                   for s in d.seg()]
-        return Alignment(tuple(p for p in phones if p is not None), (), "phones", missing)
+        return Alignment(_with_pauses(phones, self._duration), (), "phones", missing)
 
     @staticmethod
     def _phoneme(arpabet: str, start: int, duration: int) -> Phoneme | None:
@@ -185,12 +200,33 @@ class Aligner:
                        (start + duration) / _FRAMES_PER_S + _ONSET_OFFSET_S)
 
 
+PAUSE = "_"
+_MIN_PAUSE_S = 0.005  # shorter gaps are rounding between adjacent phones, not pauses
+
+
+def _with_pauses(phones: list[Phoneme | None], duration_s: float) -> tuple[Phoneme, ...]:
+    """The spoken phones in order, with a PAUSE phoneme over every gap from 0 to duration_s."""
+    out: list[Phoneme] = []
+    t = 0.0
+    for p in sorted((p for p in phones if p is not None), key=lambda p: p.start_s):
+        if p.start_s - t > _MIN_PAUSE_S:
+            out.append(Phoneme(PAUSE, t, p.start_s))
+        out.append(p)
+        t = max(t, p.end_s)
+    if duration_s - t > _MIN_PAUSE_S:
+        out.append(Phoneme(PAUSE, t, duration_s))
+    return tuple(out)
+
+
 def spoken_mask(phonemes: tuple[Phoneme, ...], n_frames: int, fps: float) -> np.ndarray:
-    """(n_frames,) bool: frames whose time k/fps falls inside a spoken phoneme."""
+    """(n_frames,) bool: frames whose time k/fps falls inside a spoken (non-pause) phoneme."""
+    from services.audio2bs.groundtruth import phoneme_visemes
+
     t = np.arange(n_frames) / fps
     mask = np.zeros(n_frames, bool)
     for p in phonemes:
-        mask |= (t >= p.start_s) & (t < p.end_s)
+        if phoneme_visemes(p.name) != ("sil",):
+            mask |= (t >= p.start_s) & (t < p.end_s)
     return mask
 
 

@@ -3,7 +3,8 @@
     morpheus train audio2bs                      # corpus (if missing) + the full model -> models/
     morpheus train audio2bs --ablation all       # the full model and both ablations
     morpheus train audio2bs --resume             # continue runs/audio2bs/<name>/last.pt
-    morpheus eval audio2bs                       # held-out LVE/EVE, ablations, baseline (JSON)
+    morpheus eval audio2bs                       # held-out LVE/EVE, ablations, baseline, jaw and
+                                                 # lip-closure figures, real-speech mouth (JSON)
 """
 from __future__ import annotations
 
@@ -97,13 +98,17 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--report", type=Path, default=DEFAULT_RUNS / "eval.json",
                    help="full report (per emotion, confusion matrix) as JSON")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--realspeech", type=Path, default=DEFAULT_RUNS / "realspeech",
+                   help="cache of the real recordings (fetch once: python -m "
+                        "services.audio2bs.realspeech); absent: the real_* keys are null")
 
 
 def run_eval(args: argparse.Namespace) -> int:
     from services.audio2bs.evaluate import evaluate_all
 
     report = evaluate_all(args.corpus, args.checkpoint, args.no_dtw, args.one_encoder,
-                          limit=args.limit, threads=args.threads)
+                          limit=args.limit, threads=args.threads,
+                          realspeech_cache=args.realspeech)
     args.report.parent.mkdir(parents=True, exist_ok=True)
     args.report.write_text(json.dumps(report, indent=1))
     for line in report["lines"]:
@@ -114,5 +119,6 @@ def run_eval(args: argparse.Namespace) -> int:
 
 TRAIN = {"audio2bs": ("train audio2bs (emotional speech -> 33 blendshapes) on the synthesized "
                       "corpus", add_train_arguments, run_train)}
-EVAL = {"audio2bs": ("held-out LVE/EVE per emotion, ablations, baseline, emotion confusion",
+EVAL = {"audio2bs": ("held-out LVE/EVE per emotion, ablations, baseline, emotion confusion, "
+                     "jaw peaks, lip closures, mouth on real recordings",
                      add_eval_arguments, run_eval)}
