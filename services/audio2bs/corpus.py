@@ -2,9 +2,13 @@
 
 Each utterance is rendered by espeak-ng with the emotion's prosody (pitch level and range, rate,
 loudness, pauses between words) blended with neutral by the utterance's intensity and shifted by a
-per-speaker style; its phoneme events give the ground-truth blendshapes (`groundtruth`). Audio is
-resampled to 16 kHz and lightly augmented (gain, noise, EQ, reverb). All renderings of one sentence
-by one voice form a group: the same content in different emotions, the pseudo-pairs of training.
+per-speaker style, and with the emotion's timing word by word (`word_timings`: which words it
+lengthens or shortens, which it stresses, where it pauses; random per utterance), so that two
+emotional renderings of a sentence differ in timing as people's do, not by a uniform stretch. Its
+phoneme events give the ground-truth blendshapes (`groundtruth`). Audio is resampled to 16 kHz;
+training utterances are domain-randomised (`augment`: vocal tract, pitch, room, noise,
+microphone, level, channel), the test split stays clean. All renderings of one sentence by one
+voice form a group: the same content in different emotions, the pseudo-pairs of training.
 Held-out voices and held-out sentences make the test split.
 
 Splits are stored as one .npz each (variable-length sequences concatenated with offsets), built by
@@ -21,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from services.audio2bs import features
-from services.audio2bs.espeak import Prosody, synthesize
+from services.audio2bs.augment import AugmentConfig, augment
+from services.audio2bs.espeak import Phoneme, Prosody, WordTiming, synthesize
 from services.audio2bs.groundtruth import FaceStyle, ground_truth
 from shared.emotions import EMOTION_INDEX, EMOTIONS
 from shared.speech import FPS, SAMPLE_RATE
@@ -101,7 +106,9 @@ class CorpusConfig:
     test_voices: tuple[str, ...] = TEST_VOICES
     emotions: tuple[str, ...] = EMOTIONS
     intensity_range: tuple[float, float] = (0.35, 1.0)  # per utterance, uniform
-    augment: float = 0.7  # probability that a training utterance is augmented at all
+    augment: float = 0.7  # probability that a training utterance is domain-randomised at all
+    augmentation: AugmentConfig = field(default_factory=AugmentConfig)  # what that does
+    emotional_timing: bool = True  # word-by-word timing per emotion (False: the first corpus's)
     seed: int = 0
     workers: int = 2  # processes (the machine has 2 cores)
 
@@ -116,6 +123,8 @@ class CorpusConfig:
         lo, hi = self.intensity_range
         if not 0 <= lo <= hi <= 1:
             raise ValueError(f"intensity_range {self.intensity_range} must satisfy 0<=lo<=hi<=1")
+        if not 0 <= self.augment <= 1:
+            raise ValueError(f"augment {self.augment} is a probability: in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -130,6 +139,7 @@ class Item:
     group: int  # sentence x voice: same content, different emotions
     seed: int
     augment: bool
+    timing: bool = True  # word-by-word emotional timing (False: one rate for the utterance)
 
 
 def speaker_prosody(voice_index: int) -> tuple[float, float, float]:
@@ -151,41 +161,185 @@ def prosody_for(voice: str, voice_index: int, emotion: str, intensity: float,
                    volume=int(np.clip(vol, 0, 200)), word_gap=int(round(gap)))
 
 
-def augment(pcm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Light, random channel effects on 16 kHz audio: gain, EQ, reverb, noise."""
-    from scipy.signal import butter, fftconvolve, sosfilt
+# -- emotional timing, word by word ---------------------------------------------------------------
+# Emotions change durations unevenly (sad speech lengthens content words and phrase ends and
+# pauses more; angry speech stresses content words and rushes function words; fear is fast and
+# irregular with hesitations; disgust drags its stressed words; surprise lingers on the key word).
+# A uniform rate alone leaves DTW nothing to align: the pseudo-pairs' gain over a linear stretch
+# was 0.6 %.
 
-    x = pcm.astype(np.float32)
-    if rng.random() < 0.5:  # EQ: a gentle low-pass or high-pass
-        if rng.random() < 0.5:
-            sos = butter(2, rng.uniform(3000, 7000), "low", fs=SAMPLE_RATE, output="sos")
-        else:
-            sos = butter(1, rng.uniform(80, 300), "high", fs=SAMPLE_RATE, output="sos")
-        x = sosfilt(sos, x).astype(np.float32)
-    if rng.random() < 0.4:  # reverb: exponentially decaying noise, RT60 0.1-0.4 s
-        rt60 = rng.uniform(0.1, 0.4)
-        n = int(rt60 * SAMPLE_RATE)
-        t = np.arange(n) / SAMPLE_RATE
-        ir = rng.normal(0, 1, n) * np.exp(-6.9 * t / rt60)
-        ir = ir / np.sqrt(np.sum(ir ** 2)) * rng.uniform(0.1, 0.35)
-        ir[0] = 1.0
-        x = fftconvolve(x, ir)[: len(x)].astype(np.float32)
-    x *= np.float32(10 ** (rng.uniform(-3, 3) / 20))  # gain, dB
-    if rng.random() < 0.6:  # noise at 25-45 dB SNR
-        p = float(np.mean(x ** 2)) + 1e-12
-        snr = rng.uniform(25, 45)
-        x = x + rng.normal(0, np.sqrt(p / 10 ** (snr / 10)), len(x)).astype(np.float32)
-    return np.clip(x, -1, 1).astype(np.float32)
+FUNCTION_WORDS = frozenset(
+    "a an the this that these those my your his her its our their some any no i you he she it "
+    "we they me him us them and or but so if then than as of at in on by for to from with "
+    "without into over under near before after behind about is are was were be been am do did "
+    "does have has had can could will would should shall may might must not just very too "
+    "again what where when how who which there here".split())
+_PREPOSITIONS = frozenset("at in on by for to from with without into over under near before "
+                          "after behind about".split())
 
 
-def render(item: Item, keep_pcm: bool = False) -> dict:
-    """Synthesize one item -> features, ground truth and labels."""
+@dataclass(frozen=True)
+class EmotionTiming:
+    """An emotion's word-level timing at intensity 1 (rates relative to the utterance's)."""
+    content_rate: float = 1.0  # content (stressed) words
+    function_rate: float = 1.0  # function words (articles, prepositions, pronouns, auxiliaries)
+    final_rate: float = 0.9  # extra factor on the phrase-final word (phrase-final lengthening)
+    key_rate: float = 1.0  # extra factor on the last content word before the final one
+    emphasis_p: float = 0.0  # chance that a content word is emphasised
+    boundary_pause_p: float = 0.1  # chance of a pause at a phrase boundary
+    boundary_pause_ms: tuple[int, int] = (40, 120)
+    key_pause_p: float = 0.0  # chance of a pause before the key (last content) word
+    key_pause_ms: tuple[int, int] = (100, 250)
+    hesitation_p: float = 0.0  # chance of a pause between any two words
+    hesitation_ms: tuple[int, int] = (60, 200)
+    jitter: float = 0.04  # sd of each word's log-rate: no two utterances are alike
+
+    def __post_init__(self):
+        for name in ("content_rate", "function_rate", "final_rate", "key_rate"):
+            if not 0.4 <= getattr(self, name) <= 2.0:
+                raise ValueError(f"{name}={getattr(self, name)} outside [0.4, 2.0]")
+        for name in ("emphasis_p", "boundary_pause_p", "key_pause_p", "hesitation_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}={getattr(self, name)} is not a probability")
+        for name in ("boundary_pause_ms", "key_pause_ms", "hesitation_ms"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi <= 1500:
+                raise ValueError(f"{name}=({lo}, {hi}) must satisfy 0 <= low <= high <= 1500")
+        if not 0.0 <= self.jitter <= 0.5:
+            raise ValueError(f"jitter {self.jitter} outside [0, 0.5]")
+
+
+EMOTION_TIMING: dict[str, EmotionTiming] = {
+    "neutral": EmotionTiming(),
+    "happy": EmotionTiming(content_rate=1.0, function_rate=1.12, final_rate=0.8,
+                           emphasis_p=0.25, boundary_pause_p=0.1, jitter=0.08),
+    "angry": EmotionTiming(content_rate=0.9, function_rate=1.45, final_rate=0.85,
+                           emphasis_p=0.7, boundary_pause_p=0.3, boundary_pause_ms=(50, 150),
+                           key_pause_p=0.25, key_pause_ms=(60, 150), jitter=0.08),
+    "sad": EmotionTiming(content_rate=0.88, function_rate=1.15, final_rate=0.7, key_rate=0.9,
+                         boundary_pause_p=0.5, boundary_pause_ms=(120, 350), hesitation_p=0.08,
+                         hesitation_ms=(100, 250), jitter=0.08),
+    "fear": EmotionTiming(content_rate=1.1, function_rate=1.3, final_rate=0.95,
+                          emphasis_p=0.1, boundary_pause_p=0.25, boundary_pause_ms=(50, 150),
+                          hesitation_p=0.3, hesitation_ms=(60, 250), jitter=0.25),
+    "disgust": EmotionTiming(content_rate=0.8, function_rate=1.2, final_rate=0.75,
+                             emphasis_p=0.6, boundary_pause_p=0.25, boundary_pause_ms=(80, 250),
+                             key_pause_p=0.4, key_pause_ms=(120, 300), jitter=0.1),
+    "surprise": EmotionTiming(content_rate=1.0, function_rate=1.25, final_rate=0.75,
+                              key_rate=0.75, emphasis_p=0.6, key_pause_p=0.35,
+                              key_pause_ms=(100, 250), boundary_pause_p=0.15, jitter=0.1),
+}
+assert set(EMOTION_TIMING) == set(EMOTIONS)
+
+
+def is_content_word(word: str) -> bool:
+    return word.lower().strip(".,!?;:'\"") not in FUNCTION_WORDS
+
+
+def phrase_boundaries(words: list[str]) -> list[bool]:
+    """Before word i is a phrase boundary: a preposition or a function word that follows a
+    content word opens a new phrase ("the old man found | a red balloon | at the station")."""
+    out = [False] * len(words)
+    for i in range(1, len(words)):
+        w = words[i].lower()
+        if not is_content_word(words[i]) and (w in _PREPOSITIONS or is_content_word(words[i - 1])):
+            out[i] = True
+    return out
+
+
+def word_timings(words: list[str], emotion: str, intensity: float,
+                 rng: np.random.Generator) -> list[WordTiming]:
+    """The emotion's word-by-word timing, blended with neutral's by intensity (in log-rate and
+    in probability), randomised per utterance."""
+    neu, emo = EMOTION_TIMING["neutral"], EMOTION_TIMING[emotion]
+
+    def mix(name):  # rates blend geometrically, probabilities and ranges linearly
+        a, b = getattr(neu, name), getattr(emo, name)
+        if name.endswith("_rate"):
+            return a ** (1 - intensity) * b ** intensity
+        if isinstance(a, tuple):
+            return tuple((1 - intensity) * x + intensity * y for x, y in zip(a, b))
+        return (1 - intensity) * a + intensity * b
+
+    def draw(name_p, name_ms):
+        if rng.random() < mix(name_p):
+            lo, hi = mix(name_ms)
+            return int(rng.uniform(lo, hi))
+        return 0
+
+    content = [is_content_word(w) for w in words]
+    key = max((i for i in range(len(words) - 1) if content[i]), default=-1)
+    bound = phrase_boundaries(words)
+    out = []
+    for i in range(len(words)):
+        rate = mix("content_rate") if content[i] else mix("function_rate")
+        if i == len(words) - 1:
+            rate *= mix("final_rate")
+        if i == key:
+            rate *= mix("key_rate")
+        rate *= float(np.exp(rng.normal(0, mix("jitter"))))
+        pause = draw("hesitation_p", "hesitation_ms") if i else 0
+        if bound[i]:
+            pause = max(pause, draw("boundary_pause_p", "boundary_pause_ms"))
+        if i == key and i:
+            pause = max(pause, draw("key_pause_p", "key_pause_ms"))
+        emph = content[i] and rng.random() < mix("emphasis_p")
+        out.append(WordTiming(rate=float(np.clip(rate, 0.3, 3.0)), emphasis=bool(emph),
+                              pause_before_ms=pause))
+    return out
+
+
+def spoken(phonemes) -> list[Phoneme]:
+    """The phonemes that are speech (no pauses), as the content two renderings share."""
+    return [p for p in phonemes if not p.name.startswith("_")]
+
+
+def phoneme_names(phonemes) -> list[str]:
+    """Names without stress marks (emphasis moves stress, not the phoneme)."""
+    return [p.name.lstrip("',%=") for p in spoken(phonemes)]
+
+
+def shared_onsets(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Onset times (s) of the spoken phonemes two renderings share, matched in order.
+
+    Renderings of one sentence say the same phonemes except at some word junctions, where a
+    pause or a word's own rate changes espeak-ng's linking ("pair of" with or without a linking
+    /r/, "the" before a vowel); those few are left out."""
+    from difflib import SequenceMatcher
+
+    pa, pb = spoken(a), spoken(b)
+    na, nb = phoneme_names(a), phoneme_names(b)
+    ia, ib = [], []
+    for block in SequenceMatcher(a=na, b=nb, autojunk=False).get_matching_blocks():
+        ia += range(block.a, block.a + block.size)
+        ib += range(block.b, block.b + block.size)
+    return (np.array([pa[i].start_s for i in ia]), np.array([pb[i].start_s for i in ib]))
+
+
+def uniform_stretch_residual_ms(a, b) -> float:
+    """Mean |onset time in b - best linear map of the onset time in a| in ms, over the phonemes
+    two renderings of the same sentence share: the timing a uniform stretch cannot explain."""
+    ta, tb = shared_onsets(a, b)
+    if len(ta) < 3:
+        raise ValueError("the renderings share fewer than 3 phonemes: not the same sentence")
+    k, c = np.polyfit(ta, tb, 1)
+    return float(1000 * np.mean(np.abs(tb - (k * ta + c))))
+
+
+def render(item: Item, keep_pcm: bool = False,
+           augmentation: AugmentConfig | None = None) -> dict:
+    """Synthesize one item -> features, ground truth and labels (`augmentation`: the
+    domain randomisation for items marked `augment`, AugmentConfig() when None)."""
     rng = np.random.default_rng(item.seed)
-    speech = synthesize(item.text, prosody_for(item.voice, item.voice_index, item.emotion,
-                                               item.intensity, rng))
+    prosody = prosody_for(item.voice, item.voice_index, item.emotion, item.intensity, rng)
+    words = None
+    if item.timing:  # its own stream, so that the prosody and augmentation draws do not move
+        words = word_timings(item.text.split(), item.emotion, item.intensity,
+                             np.random.default_rng([item.seed, 1]))
+    speech = synthesize(item.text, prosody, words)
     pcm = features.resample(speech.pcm, speech.sample_rate)
     if item.augment:
-        pcm = augment(pcm, rng)
+        pcm = augment(pcm, rng, augmentation or AugmentConfig())
     k = features.num_frames(len(pcm))
     bs = ground_truth(speech.phonemes, k, item.emotion, item.intensity,
                       FaceStyle.from_seed(item.voice_index))
@@ -212,14 +366,15 @@ def plan(cfg: CorpusConfig) -> dict[str, list[Item]]:
                     inten = 1.0 if emo == "neutral" else float(rng.uniform(lo, hi))
                     aug = split == "train" and rng.random() < cfg.augment
                     splits[split].append(Item(text, si, voice, vi0 + vj, emo, round(inten, 3),
-                                              group, int(rng.integers(1 << 31)), aug))
+                                              group, int(rng.integers(1 << 31)), aug,
+                                              cfg.emotional_timing))
                 group += 1
     return splits
 
 
-def _render_many(args: tuple[list[Item], bool]) -> list[dict]:
-    items, keep = args
-    return [render(it, keep) for it in items]
+def _render_many(args: tuple[list[Item], bool, AugmentConfig]) -> list[dict]:
+    items, keep, augmentation = args
+    return [render(it, keep, augmentation) for it in items]
 
 
 def pack(items: list[Item], rendered: list[dict]) -> dict[str, np.ndarray]:
@@ -257,12 +412,13 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
         bar = tqdm(total=len(items), desc=f"corpus {split}", disable=not progress, unit="utt")
         if cfg.workers > 1 and len(chunks) > 1:
             with mp.get_context("spawn").Pool(cfg.workers) as pool:
-                for res in pool.imap(_render_many, [(c, keep) for c in chunks]):
+                for res in pool.imap(_render_many,
+                                     [(c, keep, cfg.augmentation) for c in chunks]):
                     rendered.extend(res)
                     bar.update(len(res))
         else:
             for c in chunks:
-                rendered.extend(_render_many((c, keep)))
+                rendered.extend(_render_many((c, keep, cfg.augmentation)))
                 bar.update(len(c))
         bar.close()
         path = out_dir / f"{split}.npz"

@@ -4,6 +4,10 @@
 and the timed phoneme events the synthesizer emits while speaking (name, start in seconds), which are
 exact by construction: they come from the same synthesis that produced the samples.
 
+`synthesize(text, prosody, words)` speaks each word with its own `WordTiming` (rate relative to the
+prosody's, emphasis, pauses before and after) through espeak-ng's SSML input; the phoneme events
+come through unchanged, so the ground truth stays exact.
+
 libespeak-ng keeps global state, so one process talks to it under one lock; corpus generation uses
 several processes for parallelism.
 """
@@ -20,6 +24,7 @@ _AUDIO_OUTPUT_SYNCHRONOUS = 2
 _INITIALIZE_PHONEME_EVENTS = 0x0001
 _INITIALIZE_DONT_EXIT = 0x8000
 _CHARS_UTF8 = 1
+_SSML = 0x10
 _ENDPAUSE = 0x1000
 _EVENT_LIST_TERMINATED, _EVENT_WORD, _EVENT_END, _EVENT_PHONEME = 0, 1, 5, 7
 _RATE, _VOLUME, _PITCH, _RANGE, _WORDGAP = 1, 2, 3, 4, 7
@@ -62,6 +67,39 @@ class Prosody:
             v = getattr(self, name)
             if not lo <= v <= hi:
                 raise ValueError(f"prosody {name}={v} outside espeak-ng's range [{lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class WordTiming:
+    """How one word of an utterance is spoken, on top of the utterance's `Prosody`."""
+    rate: float = 1.0  # speaking rate relative to the prosody's (SSML <prosody rate="N%">)
+    emphasis: bool = False  # SSML <emphasis>: stressed, a little louder and longer
+    pause_before_ms: int = 0  # SSML <break time="Nms"/> before the word
+    pause_after_ms: int = 0
+
+    def __post_init__(self):
+        if not 0.3 <= self.rate <= 3.0:
+            raise ValueError(f"word rate {self.rate} outside [0.3, 3.0] of the utterance's")
+        for name in ("pause_before_ms", "pause_after_ms"):
+            if not 0 <= getattr(self, name) <= 3000:
+                raise ValueError(f"{name}={getattr(self, name)} outside [0, 3000] ms")
+
+
+def ssml(words: list[str], timings: list[WordTiming]) -> str:
+    """The SSML document that speaks `words` with their timings."""
+    from xml.sax.saxutils import escape
+
+    if len(words) != len(timings):
+        raise ValueError(f"{len(words)} words but {len(timings)} word timings")
+    parts = []
+    for w, t in zip(words, timings):
+        if t.pause_before_ms:
+            parts.append(f'<break time="{t.pause_before_ms}ms"/>')
+        inner = f"<emphasis>{escape(w)}</emphasis>" if t.emphasis else escape(w)
+        parts.append(f'<prosody rate="{round(100 * t.rate)}%">{inner}</prosody>')
+        if t.pause_after_ms:
+            parts.append(f'<break time="{t.pause_after_ms}ms"/>')
+    return "<speak>" + " ".join(parts) + "</speak>"
 
 
 @dataclass(frozen=True)
@@ -126,7 +164,7 @@ class _Engine:
             i += 1
         return 0
 
-    def synthesize(self, text: str, p: Prosody) -> Speech:
+    def synthesize(self, text: str, p: Prosody, markup: bool = False) -> Speech:
         with self.lock:
             lib = self.lib
             if lib.espeak_SetVoiceByName(p.voice.encode()) != 0:
@@ -137,8 +175,8 @@ class _Engine:
                 lib.espeak_SetParameter(param, int(value), 0)
             self._chunks, self._events = [], []
             buf = text.encode("utf-8") + b"\0"
-            err = lib.espeak_Synth(buf, len(buf), 0, _POS_CHARACTER, 0, _CHARS_UTF8 | _ENDPAUSE,
-                                   None, None)
+            flags = _CHARS_UTF8 | _ENDPAUSE | (_SSML if markup else 0)
+            err = lib.espeak_Synth(buf, len(buf), 0, _POS_CHARACTER, 0, flags, None, None)
             if err != 0:
                 raise SpeechSynthesisError(f"espeak_Synth failed with code {err}")
             chunks, events = self._chunks, self._events
@@ -164,8 +202,14 @@ def engine() -> _Engine:
         return _engine
 
 
-def synthesize(text: str, prosody: Prosody = Prosody()) -> Speech:
-    """Speak `text` with `prosody`; audio at espeak-ng's native rate and timed phonemes."""
+def synthesize(text: str, prosody: Prosody = Prosody(),
+               words: list[WordTiming] | None = None) -> Speech:
+    """Speak `text` with `prosody`; audio at espeak-ng's native rate and timed phonemes.
+
+    With `words` (one per whitespace-separated word of `text`) each word gets its own rate,
+    emphasis and pauses."""
     if not text.strip():
         raise ValueError("nothing to say: the text is empty")
-    return engine().synthesize(text, prosody)
+    if words is None:
+        return engine().synthesize(text, prosody)
+    return engine().synthesize(ssml(text.split(), list(words)), prosody, markup=True)
