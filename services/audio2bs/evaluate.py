@@ -117,13 +117,18 @@ def rms_envelope(pcm16k: np.ndarray, n_frames: int, smooth_frames: int = 3) -> n
     return np.convolve(np.pad(rms, smooth_frames // 2, mode="edge"), k, mode="valid")
 
 
-def jaw_peak_ratio(preds: list[np.ndarray], gts: list[np.ndarray], q: float = 95.0) -> float:
-    """mean over clips of the q-th percentile of predicted jawOpen / the same of the truth's."""
-    p = np.mean([np.percentile(x[:, JAW], q) for x in preds])
-    g = np.mean([np.percentile(x[:, JAW], q) for x in gts])
+def peak_ratio(preds: list[np.ndarray], gts: list[np.ndarray], q: float = 95.0) -> float:
+    """mean over clips of the q-th percentile of the predicted series / the same of the truth's."""
+    p = np.mean([np.percentile(x, q) for x in preds])
+    g = np.mean([np.percentile(x, q) for x in gts])
     if g <= 1e-6:
         raise ValueError("the ground truth never opens the jaw: no peaks to compare")
     return float(p / g)
+
+
+def jaw_peak_ratio(preds: list[np.ndarray], gts: list[np.ndarray], q: float = 95.0) -> float:
+    """peak_ratio of the jawOpen coefficient of (K, 33) clips."""
+    return peak_ratio([x[:, JAW] for x in preds], [x[:, JAW] for x in gts], q)
 
 
 def closure(frames: np.ndarray) -> np.ndarray:
@@ -243,6 +248,8 @@ def evaluate_real(model, recordings) -> dict:
             "real_open_speech": float(p[m].mean()), "real_open_silence": float(p[~m].mean()),
             "gt_open_speech": float(g[m].mean()), "gt_open_silence": float(g[~m].mean()),
             "gt_corr_envelope": pearson(g, e),
+            # the synthetic jaw_peak_ratio's definition, on the real recordings
+            "real_jaw_peak_ratio": peak_ratio(pred, gt),
             "n_recordings": len(recs), "n_not_force_aligned": len(recordings) - len(recs),
             "seconds": float(len(p) / FPS), "speech_fraction": float(m.mean()),
             "recordings": [a.recording.name for a in recs]}
@@ -283,7 +290,8 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
         report[name]["checkpoint"] = str(path)
     full = Audio2BS.load(checkpoint, threads=threads)
     report["real_speech"] = real_speech_report(full, realspeech_cache)
-    report["full_label_control"] = evaluate_model(full, test, idx, basis, emotion_mode="label")
+    report["full_label_control"] = evaluate_model(full, test, idx, basis, emotion_mode="label",
+                                                  phonemes=phonemes)
     base = EnergyBaseline.fit(load_split(paths["train"]))
     per = []
     for i in idx:

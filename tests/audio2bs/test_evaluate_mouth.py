@@ -74,3 +74,21 @@ def test_rms_envelope_follows_the_voice_at_the_frame_times():
     assert env.shape == (FPS,)
     assert env[:7].max() < 1e-6 and env[23:].max() < 1e-6  # frames 0-6, 23-29 are silent
     assert env[12:18] == pytest.approx(0.5 / np.sqrt(2), rel=1e-3)  # a sine's RMS
+
+
+def test_held_out_evaluation_reports_jaw_peaks_and_lip_closures_of_the_shipped_model(model,
+                                                                                     heldout):
+    """The keys `morpheus eval audio2bs` adds, on the session's small held-out set (28 clips)
+    packed as a split the way corpus.pack stores one."""
+    from services.audio2bs.corpus import Split, pack
+    from services.audio2bs.evaluate import evaluate_model
+
+    d = pack([it for it, _ in heldout], [r for _, r in heldout])
+    split = Split(**{k: d[k] for k in ("mel", "mel_off", "bs", "bs_off", "emotion", "intensity",
+                                       "voice", "sentence", "group", "text", "pcm", "pcm_off")})
+    phonemes = [tuple(Phoneme(*p) for p in r["phonemes"]) for _, r in heldout]
+    out = evaluate_model(model, split, range(len(split)), None, phonemes=phonemes)
+    assert out["n_bilabials"] >= 28  # "beach", "tomorrow", ... in every emotion
+    assert 0.3 < out["jaw_peak_ratio"] < 1.5
+    assert 0.0 <= out["bilabial_closure_rate"] <= 1.0
+    assert out["lve_mm"] < 2.5  # the existing keys are still there
