@@ -113,14 +113,16 @@ def clip_features(pcm16k: np.ndarray) -> np.ndarray:
 def to_float(pcm: np.ndarray) -> np.ndarray:
     """int16 or float audio -> float32 in [-1, 1]; refuses what is not mono audio."""
     a = np.asarray(pcm)
+    if a.ndim not in (1, 2):
+        raise AudioError(f"audio must be mono samples, got an array of shape {a.shape}")
+    # scale integers first: mixing channels down makes floats, which would then pass as
+    # already-scaled audio at +-32767
+    if a.dtype == np.int16:
+        a = a.astype(np.float32) / 32768.0
+    elif a.dtype.kind == "i":
+        a = (a / float(np.iinfo(a.dtype).max)).astype(np.float32)
     if a.ndim == 2:  # (N, channels): mix down
         a = a.mean(axis=1) if a.shape[1] <= 8 else a.mean(axis=0)
-    if a.ndim != 1:
-        raise AudioError(f"audio must be mono samples, got an array of shape {a.shape}")
-    if a.dtype == np.int16:
-        return a.astype(np.float32) / 32768.0
-    if a.dtype.kind == "i":
-        return (a / float(np.iinfo(a.dtype).max)).astype(np.float32)
     a = a.astype(np.float32)
     if not np.all(np.isfinite(a)):
         raise AudioError("audio contains NaN or infinity; check the decoder that produced it")

@@ -140,3 +140,10 @@ def test_long_files_are_inferred_in_blocks_like_the_whole_clip(tmp_path, monkeyp
     whole = m.utterance(x, 16000, emotion="fear").frames
     assert emotion == "fear"
     np.testing.assert_allclose(frames, whole, atol=2e-5)
+
+
+def test_multichannel_integer_audio_is_scaled_before_it_is_mixed_down():
+    stereo = np.stack([np.full(160, 16384, np.int16), np.full(160, -16384, np.int16) // 2], 1)
+    mono = features.to_float(stereo)
+    assert mono.shape == (160,) and mono.dtype == np.float32
+    assert np.allclose(mono, (0.5 - 0.25) / 2)
