@@ -495,6 +495,11 @@ class LossWeights:
     velocity: float = 0.5
     emotion: float = 0.1
     tie: float = 0.1
+    # Squared landmark error (mm^2) on the virtual face's lips, eyes and brows: the space LVE is
+    # measured in. Coefficient MSE weighs a unit of jawOpen (lips move ~10 mm) like a unit of
+    # a cheek coefficient (~1 mm), and its regression to the mean under-opened the jaw (peaks
+    # ~0.3 where the truth reached 0.6). 0 turns it off (the checkpoints before it).
+    landmark: float = 0.0
 
 
 def _masked_mse(pred, target, mask):
@@ -507,7 +512,26 @@ def _velocity(pred, target, mask):
     return _masked_mse(pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1], m)
 
 
-def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights) -> dict:
+def landmark_basis(device=None) -> torch.Tensor:
+    """(33, n*3) mm per unit coefficient of the landmarks the evaluation measures (lips, eyes,
+    brows) on the virtual face: the linear map the landmark loss uses."""
+    from shared.face_regions import EYES_AND_FOREHEAD, LIPS
+    from shared.virtual_face import default_rig
+
+    ids = sorted(set(LIPS) | set(EYES_AND_FOREHEAD))
+    b = default_rig().basis[:, ids].reshape(NUM_BLENDSHAPES, -1)
+    return torch.as_tensor(np.ascontiguousarray(b), dtype=torch.float32, device=device)
+
+
+def _masked_landmark(pred, target, mask, basis):
+    """Mean squared landmark distance (mm^2) over the basis's landmarks and the valid frames."""
+    d = (pred - target) @ basis  # (B, T, n*3): the rig is linear
+    per_frame = (d ** 2).view(*d.shape[:2], -1, 3).sum(-1).mean(-1)  # (B, T)
+    return (per_frame * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
+                          basis: torch.Tensor | None = None) -> dict:
     """All loss terms of one batch of pseudo-pairs (tensors); 'total' is what is minimised.
 
     For a pair (a, b), the same sentence by the same voice in two emotions, with B_b->a the ground
@@ -536,9 +560,13 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights)
     z = torch.where(t["label_ctl"][:, None], z_label, z_audio)
     out = {"emotion": cross_entropy(logits, emotion),
            "tie": ((z_label - z_audio.detach()) ** 2).mean()}
+    use_landmarks = weights.landmark > 0
+    if use_landmarks and basis is None:
+        raise ValueError("LossWeights.landmark > 0 needs the landmark basis (landmark_basis())")
     own = net.decode(c, mask, z, inten, style)
     out["self"] = _masked_mse(own, t["own"], mask)
     vel = _velocity(own, t["own"], mask)
+    lm = _masked_landmark(own, t["own"], mask, basis) if use_landmarks else None
     if net.disentangled:
         # swap the emotion source within each pair: sequence 2k gets z of 2k+1 and vice versa
         n = feat.shape[0]
@@ -546,12 +574,15 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights)
         cross = net.decode(c, mask, z[swap], inten[swap], style[swap])
         out["cross"] = _masked_mse(cross, t["other"], mask)
         vel = 0.5 * (vel + _velocity(cross, t["other"], mask))
+        if use_landmarks:
+            lm = 0.5 * (lm + _masked_landmark(cross, t["other"], mask, basis))
     else:
         out["cross"] = torch.zeros((), device=feat.device)
     out["velocity"] = vel
+    out["landmark"] = lm if use_landmarks else torch.zeros((), device=feat.device)
     out["total"] = (weights.cross * out["cross"] + weights.self * out["self"]
                     + weights.velocity * vel + weights.emotion * out["emotion"]
-                    + weights.tie * out["tie"])
+                    + weights.tie * out["tie"] + weights.landmark * out["landmark"])
     with torch.no_grad():
         out["emotion_acc"] = (logits.argmax(-1) == emotion).float().mean()
     return out

@@ -6,6 +6,11 @@ became final. Both run the same model (any `model.Audio2BSModel`, through its pu
 windows that cover its receptive field, so with an emotion label the streamed frames equal the
 whole-clip frames; with `auto` the stream's emotion is the running mean of what it has heard so
 far (the clip uses the whole clip's mean).
+
+Checkpoints that carry an emotion recogniser (recognise.py) recognise `auto` from prosody
+relative to the speaker: each `speaker` name (the service uses the robot's id: the person it
+listens to) keeps a `SpeakerBaseline` of the utterances heard from it, and the decoder is driven
+by the label embeddings weighted by the recogniser's posterior.
 """
 from __future__ import annotations
 
@@ -45,7 +50,8 @@ class Audio2BS:
     model.Audio2BSModel; `mean`/`std` normalise its input features."""
 
     def __init__(self, net, mean: np.ndarray, std: np.ndarray, *, max_seconds: float = 3600.0,
-                 block_frames: int = 512, threads: int = 1, device: str = "cpu"):
+                 block_frames: int = 512, threads: int = 1, device: str = "cpu",
+                 recogniser=None):
         import torch
 
         from shared.device import resolve_device
@@ -59,6 +65,9 @@ class Audio2BS:
         self.max_seconds = max_seconds
         self.block = block_frames
         self.lock = threading.Lock()
+        self.recogniser = recogniser  # recognise.EmotionRecogniser, or None (older checkpoints)
+        self._baselines: dict = {}
+        self._baselines_lock = threading.Lock()
 
     def ensure_threads(self) -> None:
         """torch's intra-op thread count is per calling thread: the service's worker threads
@@ -72,9 +81,48 @@ class Audio2BS:
 
     @classmethod
     def load(cls, path: Path | str = DEFAULT_CHECKPOINT, **kw) -> "Audio2BS":
-        from services.audio2bs.model import load_model
+        from services.audio2bs.model import load_checkpoint, model_from_checkpoint
+        from services.audio2bs.recognise import EmotionRecogniser
 
-        return cls(*load_model(Path(path)), **kw)
+        ck = load_checkpoint(Path(path))
+        state = ck.get("emotion_recogniser")
+        rec = EmotionRecogniser.from_state(state) if state is not None else None
+        return cls(model_from_checkpoint(ck), np.asarray(ck["norm_mean"]),
+                   np.asarray(ck["norm_std"]), recogniser=rec, **kw)
+
+    def baseline(self, speaker: str):
+        """The SpeakerBaseline of `speaker` (made on first use); None without a recogniser."""
+        if self.recogniser is None:
+            return None
+        with self._baselines_lock:
+            if speaker not in self._baselines:
+                self._baselines[speaker] = self.recogniser.new_baseline()
+            return self._baselines[speaker]
+
+    def recognise(self, pcm16k: np.ndarray, speaker: str | None = None, baseline=None,
+                  remember: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(posterior (7,), prosody vector) of one utterance, judged against `baseline` (or
+        `speaker`'s, to which the utterance is then added when `remember`)."""
+        from services.audio2bs.prosody import prosody_features
+
+        vec = prosody_features(pcm16k)
+        base = baseline if baseline is not None else (
+            self.baseline(speaker) if speaker is not None else None)
+        probs = self.recogniser.probabilities(vec, base)
+        if remember and baseline is None and base is not None:
+            with self._baselines_lock:
+                base.add(vec)
+        return probs, vec
+
+    def posterior_z(self, probs: np.ndarray):
+        """The emotion vector (1, d_emotion) the decoder gets for a posterior: the label
+        embeddings weighted by it (an unsure recognition blends the expressions)."""
+        import torch
+
+        labels = torch.arange(len(EMOTIONS), device=self.device)
+        p = torch.as_tensor(probs, dtype=torch.float32, device=self.device)
+        with torch.no_grad():
+            return (p[:, None] * self.net.label_emotion(labels)).sum(0, keepdim=True)
 
     @property
     def n_styles(self) -> int:
@@ -108,7 +156,10 @@ class Audio2BS:
 
     # -- whole utterances ------------------------------------------------------------------
     def utterance(self, pcm: np.ndarray, rate: int, emotion: str = AUTO, intensity: float = 1.0,
-                  style: int = 0) -> Result:
+                  style: int = 0, speaker: str | None = None, baseline=None) -> Result:
+        """Decode a clip. With `auto` and a recogniser, the emotion is recognised relative to
+        `baseline` (a prosody.SpeakerBaseline) or to `speaker`'s (which then remembers this
+        utterance); with neither, against the training population."""
         import torch
 
         _check_controls(emotion, intensity, style)
@@ -123,6 +174,9 @@ class Audio2BS:
             z_audio = net.pool_emotion(net.encode_emotion(xt, content=content))
             probs = torch.softmax(net.classify_emotion(z_audio), -1)[0].cpu().numpy()
             z = z_audio if emotion == AUTO else self.label_z(emotion)
+            if self.recogniser is not None and emotion == AUTO:
+                probs, _ = self.recognise(x, speaker, baseline)
+                z = self.posterior_z(probs)
             inten, sty = self.controls(intensity, style)
             out = np.empty((K, NUM_BLENDSHAPES), np.float32)
             for s in range(0, K, self.block):
@@ -134,9 +188,9 @@ class Audio2BS:
         return Result(out, label, probs, warnings)
 
     def stream(self, emotion: str = AUTO, intensity: float = 1.0, style: int = 0,
-               rate: int = SAMPLE_RATE) -> "Stream":
+               rate: int = SAMPLE_RATE, speaker: str | None = None) -> "Stream":
         _check_controls(emotion, intensity, style)
-        return Stream(self, emotion, float(intensity), int(style), int(rate))
+        return Stream(self, emotion, float(intensity), int(style), int(rate), speaker)
 
 
 class _Rows:
@@ -178,7 +232,13 @@ class Stream:
     far, taken when a row is computed.
     """
 
-    def __init__(self, model: Audio2BS, emotion: str, intensity: float, style: int, rate: int):
+    # With a recogniser, `auto` is re-recognised from the last RECOGNISE_WINDOW_S of audio every
+    # RECOGNISE_EVERY_S (prosody needs whole phrases; 84 ms of compute per 10 s of audio here).
+    RECOGNISE_EVERY_S = 1.0
+    RECOGNISE_WINDOW_S = 20.0
+
+    def __init__(self, model: Audio2BS, emotion: str, intensity: float, style: int, rate: int,
+                 speaker: str | None = None):
         import torch
 
         if not 4000 <= rate <= 192000:
@@ -202,6 +262,11 @@ class Stream:
         self.probabilities = np.full(len(EMOTIONS), 1.0 / len(EMOTIONS), np.float32)
         self._controls = model.controls(intensity, style)
         self._z_label = None if emotion == AUTO else model.label_z(emotion)
+        self.speaker = speaker
+        self._recognising = emotion == AUTO and model.recogniser is not None
+        self._heard = np.zeros(0, np.float32)  # recent 16 kHz audio for the recogniser
+        self._heard_new = 0
+        self._z_recognised = model.posterior_z(self.probabilities) if self._recognising else None
 
     @property
     def lookahead_s(self) -> float:
@@ -225,12 +290,28 @@ class Stream:
             raise features.AudioError(f"the stream passed {self.m.max_seconds:.0f} s; end it with "
                                       f"a final chunk and start a new one")
         self.pcm = np.concatenate([self.pcm, x])
+        if self._recognising:
+            keep = int(self.RECOGNISE_WINDOW_S * SAMPLE_RATE)
+            self._heard = np.concatenate([self._heard, x])[-keep:]
+            self._heard_new += len(x)
+            if self._heard_new >= self.RECOGNISE_EVERY_S * SAMPLE_RATE:
+                self._recognise(remember=False)
         return self._advance(final=False)
+
+    def _recognise(self, remember: bool) -> None:
+        """Re-recognise the emotion from the recent audio (the speaker's baseline remembers the
+        stream once, when it ends)."""
+        probs, _ = self.m.recognise(self._heard, self.speaker, remember=remember)
+        self.probabilities = probs
+        self._z_recognised = self.m.posterior_z(probs)
+        self._heard_new = 0
 
     def finish(self) -> np.ndarray:
         """End of stream: the remaining frames (the audio ends with silence)."""
         if self.finished:
             return np.zeros((0, NUM_BLENDSHAPES), np.float32)
+        if self._recognising and len(self._heard):
+            self._recognise(remember=True)
         out = self._advance(final=True)
         self.finished = True
         return out
@@ -273,13 +354,15 @@ class Stream:
 
         net = self.m.net
         if self.feat.end > self.emo_done:
-            if self.emotion == AUTO:
+            if self.emotion == AUTO and not self._recognising:
                 w0 = max(0, self.emo_done - net.emotion_past)
                 frames = net.encode_emotion(self.feat.window(w0, self.feat.end)[None])
                 self.emo_sum = self.emo_sum + frames[0, self.emo_done - w0:].sum(0)
             self.emo_done = self.feat.end
         if self.emotion != AUTO:
             return self._z_label
+        if self._recognising:
+            return self._z_recognised
         z = (self.emo_sum / max(self.emo_done, 1))[None]
         self.probabilities = torch.softmax(net.classify_emotion(z), -1)[0].cpu().numpy()
         return z

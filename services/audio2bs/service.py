@@ -94,8 +94,10 @@ class Audio2BSService(Service):
             return
         t = time.monotonic()
         try:
+            # the speaker is the person this robot listens to: its baseline is per robot
             r = self.model.utterance(msg.pcm, msg.sample_rate, emotion=msg.emotion,
-                                     intensity=msg.intensity, style=msg.style)
+                                     intensity=msg.intensity, style=msg.style,
+                                     speaker=split_key(meta.key)[0])
         except AudioError as e:
             self.counters.inc("bad_audio", meta.key)
             log.warning("utterance %s: %s", msg.utterance_id, e)
@@ -123,7 +125,7 @@ class Audio2BSService(Service):
                 log.warning("stream %s: first chunk seen has seq %d; starting from it",
                             msg.stream_id, msg.seq)
             st = _StreamState(self.model.stream(msg.emotion, msg.intensity, msg.style,
-                                                msg.sample_rate),
+                                                msg.sample_rate, speaker=sid[0]),
                               out, msg.seq, msg.t0_ns or now_ns(), time.monotonic())
             with self._streams_lock:
                 self.streams[sid] = st

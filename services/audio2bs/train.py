@@ -26,6 +26,7 @@ from services.audio2bs.model import (
     config_dict,
     count_parameters,
     default_model_config,
+    landmark_basis,
     load_checkpoint,
     reconstruction_losses,
     save_checkpoint,
@@ -49,6 +50,7 @@ class TrainConfig:
     lambda_velocity: float = 0.5
     lambda_emotion: float = 0.1
     lambda_tie: float = 0.1
+    lambda_landmark: float = 0.0  # mm^2 on the virtual face (model.LossWeights.landmark)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     max_frames: int = 120  # random crop of long utterances (4 s): bounds the step time
@@ -75,7 +77,7 @@ class TrainConfig:
     def loss_weights(self) -> LossWeights:
         return LossWeights(cross=self.lambda_cross, self=self.lambda_self,
                            velocity=self.lambda_velocity, emotion=self.lambda_emotion,
-                           tie=self.lambda_tie)
+                           tie=self.lambda_tie, landmark=self.lambda_landmark)
 
 
 
@@ -110,14 +112,16 @@ def save_run_checkpoint(path: Path, net, cfg: TrainConfig, mean, std, step: int,
 
 # -- the loop --------------------------------------------------------------------------------
 
-def validate(net, sampler: PairSampler, cfg: TrainConfig, batches: int = 4) -> dict:
+def validate(net, sampler: PairSampler, cfg: TrainConfig, batches: int = 4,
+             basis=None) -> dict:
     import torch
 
     net.eval()
     acc: dict[str, float] = {}
     with torch.no_grad():
         for _ in range(batches):
-            for k, v in reconstruction_losses(net, sampler.batch(), cfg.loss_weights).items():
+            for k, v in reconstruction_losses(net, sampler.batch(), cfg.loss_weights,
+                                                 basis).items():
                 acc[k] = acc.get(k, 0.0) + float(v) / batches
     net.train()
     return acc
@@ -159,6 +163,7 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
         torch.set_rng_state(ck["rng_state"]["torch"])
         step, history = ck["step"], ck["history"]
         log.info("resumed from %s at step %d", last, step)
+    basis = landmark_basis(device) if cfg.lambda_landmark > 0 else None
     sampler = PairSampler(train_split, mean, std, cfg, rng)
     val_sampler = PairSampler(val_split, mean, std, cfg, np.random.default_rng(cfg.seed + 99))
     net.train()
@@ -170,7 +175,7 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
     while step < end:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg)
-        out_ = reconstruction_losses(net, sampler.batch(), cfg.loss_weights)
+        out_ = reconstruction_losses(net, sampler.batch(), cfg.loss_weights, basis)
         opt.zero_grad(set_to_none=True)
         out_["total"].backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -182,7 +187,7 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
         bar.update(1)
         bar.set_postfix(loss=f"{running['total']:.4f}", acc=f"{running['emotion_acc']:.2f}")
         if step % cfg.eval_every == 0 or step == cfg.steps:
-            val = validate(net, val_sampler, cfg)
+            val = validate(net, val_sampler, cfg, basis=basis)
             history.append({"step": step, "lr": lr_at(step - 1, cfg),
                             "train": {k: round(v, 6) for k, v in running.items()},
                             "val": {k: round(v, 6) for k, v in val.items()},
