@@ -93,7 +93,9 @@ def warp_vocal_tract(x: np.ndarray, factor: float, cfg: VocalTract = VocalTract(
     """
     spec = _stft(x, cfg.n_fft)
     env = _envelope(np.log(np.abs(spec) + 1e-6), cfg.lifter)
-    gain = np.exp(np.clip(_along_frequency(env, factor) - env, -4.0, 4.0))  # bounded boost
+    # bounded to +-20 dB: where a formant moves onto a deep valley of the envelope (or onto the
+    # empty band above a low-pass) the raw ratio would boost noise by 40 dB and more
+    gain = np.exp(np.clip(_along_frequency(env, factor) - env, -2.3, 2.3))
     return _istft(spec * gain, cfg.n_fft, len(x))
 
 

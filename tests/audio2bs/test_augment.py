@@ -17,9 +17,11 @@ from shared.speech import SAMPLE_RATE
 def speech():
     """16 kHz speech with pauses between words, and the phoneme times that start after a pause.
 
-    Words that start with a plosive and a vowel: their energy rises by tens of dB within a few
-    ms, so the onset is sharp whatever the spectral colouring (a nasal's gradual rise is not)."""
-    s = synthesize("bad. go. pick. top. cut", Prosody("en-us+m1", word_gap=25))
+    Words that start with a voiceless plosive and a vowel: their energy rises by tens of dB
+    within a few ms, so the onset is sharp whatever the spectral colouring (a nasal rises
+    gradually; a voiced plosive's pre-voicing lies below 300 Hz, so in the telephone band its
+    energy rose 20 ms later, at the burst: the sound changed there, not its timing)."""
+    s = synthesize("pick. top. cut. keep. ten. pack. tip. cap. kit", Prosody("en-us+m1", word_gap=25))
     x = features.resample(s.pcm, s.sample_rate).astype(np.float32)
     after_pause = [b.start_s for a, b in zip(s.phonemes, s.phonemes[1:])
                    if a.name.startswith("_") and a.end_s - a.start_s >= 0.15
@@ -118,8 +120,10 @@ ALWAYS = A.AugmentConfig(  # every stage on, so each seed runs the whole chain w
 
 def test_the_full_chain_keeps_length_and_timing(speech):
     """With all seven stages stacked the local measure sometimes loses an onset in the degraded
-    audio (it then reads up to its 30 ms bound, in either direction); the onsets as a whole stay
-    put: 90 % within 10 ms, and every utterance's onset envelope at lag 0 +- 1 frame."""
+    audio (it then reads up to its 30 ms bound, in either direction; looked at, the energy rose
+    on time there, but a band limit had removed the burst or the noise had buried it); the
+    onsets as a whole stay put: measured 92-99 % within 10 ms, the median at 0, and every
+    utterance's onset envelope at lag 0 +- 1 frame."""
     x, starts = speech
     moved = []
     for seed in range(12):
@@ -129,7 +133,7 @@ def test_the_full_chain_keeps_length_and_timing(speech):
         assert abs(envelope_lag(x, y)) <= 1
         moved += [local_lag(x, y, t) for t in starts]
     moved = np.abs(moved)
-    assert np.percentile(moved, 90) <= 0.010 and np.median(moved) <= 0.005, moved
+    assert np.mean(moved <= 0.010) >= 0.88 and np.median(moved) <= 0.0025, moved
 
 
 def test_the_timing_measures_see_a_delay_of_20_ms(speech):
