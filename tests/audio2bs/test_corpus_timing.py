@@ -5,8 +5,12 @@ Measured on 80 training groups (sentence x voice) of the default plan, the mean 
 phoneme onsets after the best linear time map from neutral to the emotion:
   before (one rate per utterance, the first corpus): 17.3 ms (happy 3.4, angry 15.4, sad 26.6,
   fear 14.9, disgust 30.9, surprise 12.8)
-  after (word_timings): 48.8 ms (happy 20.9, angry 41.9, sad 55.1, fear 49.1, disgust 69.9,
-  surprise 55.8)
+  after (word_timings): 50.5 ms (happy 21.2, angry 43.6, sad 55.1, fear 52.5, disgust 74.3,
+  surprise 56.3)
+Durations against neutral's, before -> after: happy 0.92 -> 0.94, angry 1.04 -> 1.15, sad 1.40 ->
+1.60, fear 0.89 -> 0.92, disgust 1.40 -> 1.71, surprise 1.08 -> 1.20. 98.9 % of the neutral
+rendering's phonemes are matched in the emotional one, before and after (linking phonemes at word
+junctions come and go with pauses).
 """
 import numpy as np
 import pytest
