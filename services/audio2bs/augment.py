@@ -12,6 +12,11 @@ amplitude. `tests/audio2bs/test_augment.py` checks this on speech with known pho
 All on 16 kHz float audio. Each effect has a probability and its ranges in one frozen dataclass;
 `AugmentConfig` gathers them with the order of the chain (speaker -> room -> noise -> microphone ->
 level -> channel, the order a real recording goes through).
+
+Cost, CPU per second of corpus audio (2-core development machine): the default chain 4.9 ms
+(vocal tract 2.8, pitch 6.2, room 0.8, noise 0.2-0.7, microphone 0.6, channel 0.1-1.0 when on),
+against 7.4 ms for synthesis, resampling and log-mel; on 70 % of the 4.1 h of training audio about
+50 s of CPU, some 25 s of a corpus build that took 2:40 beside a running training.
 """
 from __future__ import annotations
 

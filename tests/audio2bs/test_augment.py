@@ -152,7 +152,7 @@ def test_the_default_chain_costs_little_and_leaves_some_utterances_clean(speech)
     t0 = time.perf_counter()
     outs = [A.augment(x, _rng(seed)) for seed in range(20)]
     per_second = (time.perf_counter() - t0) / (20 * len(x) / SAMPLE_RATE)
-    assert per_second < 0.05  # measured ~0.01 s per second of audio on the 2-core machine
+    assert per_second < 0.05  # measured 5 ms CPU (8-11 ms wall beside a training) per s
     assert all(o.shape == x.shape for o in outs)
     assert len({float(np.round(relative_difference(x, o), 4)) for o in outs}) > 15  # all differ
 
