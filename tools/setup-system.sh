@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # What `make install` needs beyond PyPI, for the tests that use a real browser and an independent
 # MCAP reader: Debian's chromium + chromedriver (the console's browser test) and the npm packages
-# in tools/js (@mcap/core reads our exports). Each part is skipped, with the reason, where it
+# in tools/js (@mcap/core reads our exports; @vladmandic/face-api with @tensorflow/tfjs and its wasm
+# backend is the independent expression classifier of `morpheus eval expressions`, its weights
+# inside the package). Each part is skipped, with the reason, where it
 # cannot be installed; the tests that need it then skip and say why.
 set -uo pipefail
 cd "$(dirname "$0")"
@@ -18,10 +20,10 @@ fi
 
 if [ -f js/package.json ]; then
   if command -v npm >/dev/null; then
-    echo "setup: npm packages in tools/js (independent MCAP reader)"
-    (cd js && npm ci --no-audit --no-fund --silent) || echo "setup: npm ci failed; the reader test will skip"
+    echo "setup: npm packages in tools/js (independent MCAP reader, expression classifier)"
+    (cd js && npm ci --no-audit --no-fund --silent) || echo "setup: npm ci failed; the reader and expression-classifier tests will skip"
   else
-    echo "setup: no npm; the independent-reader test will skip"
+    echo "setup: no npm; the independent-reader and expression-classifier tests will skip"
   fi
 fi
 exit 0

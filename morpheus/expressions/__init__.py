@@ -1,0 +1,1 @@
+"""`morpheus eval expressions`: the paper's recognition test, on the twin through the real services."""

@@ -1,0 +1,49 @@
+"""`morpheus eval expressions` scoring: what counts as recognised, and the independent classifier
+(face-api's expression network in tools/js) on frames whose expression is known."""
+import numpy as np
+import pytest
+
+from morpheus.expressions.classifier import Reading, missing_reason, parse_line, read_expressions
+from morpheus.expressions.evaluate import frame_labels, score_readings, scored_instants
+from twin.camera import IDENTITIES, crop_photo, load_photo, rest_face
+
+
+def test_a_frame_is_recognised_only_when_the_top_label_is_the_asked_emotion():
+    labels = {"happy": ["happy", "happy", "neutral", "no_face"],
+              "angry": ["sad", "angry"],
+              "neutral": ["happy", "neutral", "happy"]}
+    got = score_readings(labels)
+    assert got["accuracy"]["happy"] == 0.5  # the frame without a face counts against it
+    assert got["accuracy"]["angry"] == 0.5
+    assert got["accuracy"]["mean"] == 0.5  # over the paper's four that were asked; not neutral
+    assert got["neutral_read_as"] == {"label": "happy", "share": 0.667}
+    assert got["confusion"]["happy"] == {"happy": 0.5, "neutral": 0.25, "no_face": 0.25}
+
+
+def test_the_classifier_labels_map_onto_the_papers_emotion_names():
+    line = ('{"face":true,"score":0.99,"box":[1,2,3,4],"expressions":{"neutral":0.1,"happy":0,'
+            '"sad":0,"angry":0,"fearful":0.8,"disgusted":0.1,"surprised":0}}')
+    r = parse_line(line)
+    assert r.label == "fear" and r.box == (1, 2, 3, 4)
+    assert frame_labels([r, Reading(False)]) == ["fear", "no_face"]
+
+
+def test_scored_instants_leave_out_the_utterances_onset_and_release():
+    k = scored_instants(90, 12)  # 3 s at 30 fps
+    assert len(k) == 12 and k[0] == 9 and k[-1] == 80
+
+
+def test_classifier_reads_the_smiling_astronaut_happy_hopper_neutral_and_no_face_in_grey():
+    reason = missing_reason()
+    if reason:
+        pytest.skip(reason)
+    smiling = crop_photo(load_photo(IDENTITIES["astronaut"]), IDENTITIES["astronaut"], 480)
+    calm, _ = rest_face("hopper", 480)
+    grey = np.full_like(calm, 128)
+    readings = read_expressions([smiling, calm, grey])
+    got = score_readings({"happy": frame_labels(readings[:1]),
+                          "neutral": frame_labels(readings[1:2]),
+                          "fear": frame_labels(readings[2:])})
+    assert got["accuracy"]["happy"] == 1.0, readings[0].probs
+    assert got["neutral_read_as"]["label"] == "neutral", readings[1].probs
+    assert got["confusion"]["fear"] == {"no_face": 1.0}
