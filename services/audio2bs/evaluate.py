@@ -180,19 +180,67 @@ def _summarise(per_utt: list[tuple[int, np.ndarray, np.ndarray]]) -> dict:
     return out
 
 
+def speaker_baselines(model, split, idx) -> dict[int, object]:
+    """For each utterance in `idx`: the SpeakerBaseline made of its voice's OTHER utterances in
+    `idx` (unlabelled), i.e. how the service judges a speaker it has heard for a while. Empty
+    when the model has no recogniser."""
+    from services.audio2bs.prosody import prosody_features
+
+    if getattr(model, "recogniser", None) is None:
+        return {}
+    vecs = {i: prosody_features(split.pcm_of(i).astype(np.float32) / 32768.0) for i in idx}
+    out = {}
+    for i in idx:
+        b = model.recogniser.new_baseline()
+        b.window = len(idx)
+        for j in idx:
+            if j != i and split.voice[j] == split.voice[i]:
+                b.add(vecs[j])
+        out[i] = b
+    return out
+
+
+def recognition_regimes(model, split, idx, seed: int = 0) -> dict:
+    """Emotion accuracy of the recogniser alone in the two other regimes: `cold` (each
+    utterance from a speaker never heard: the population baseline) and `online` (each voice's
+    utterances in a shuffled order, each judged against those heard before it)."""
+    from services.audio2bs.prosody import prosody_features
+
+    rec = getattr(model, "recogniser", None)
+    if rec is None:
+        return {}
+    rng = np.random.default_rng(seed)
+    cold = online = 0
+    for v in np.unique(split.voice[idx]):
+        mine = [i for i in idx if split.voice[i] == v]
+        rng.shuffle(mine)
+        b = rec.new_baseline()
+        for i in mine:
+            vec = prosody_features(split.pcm_of(i).astype(np.float32) / 32768.0)
+            truth = int(split.emotion[i])
+            cold += int(rec.probabilities(vec).argmax() == truth)
+            online += int(rec.probabilities(vec, b).argmax() == truth)
+            b.add(vec)
+    return {"emotion_accuracy_cold": cold / len(idx), "emotion_accuracy_online": online / len(idx)}
+
+
 def evaluate_model(model, split, idx, basis, emotion_mode: str = "auto",
                    phonemes: list[tuple[Phoneme, ...]] | None = None) -> dict:
     """Run `model` (runtime.Audio2BS) on the test utterances `idx`; with the utterances'
-    `phonemes` (indexed like the split) also the jaw peak ratio and the bilabial closure rate."""
+    `phonemes` (indexed like the split) also the jaw peak ratio and the bilabial closure rate.
+    With `auto` and a recogniser, each utterance's emotion is judged against its speaker's
+    other utterances (speaker_baselines)."""
     from tqdm import tqdm
 
     per_utt, conf = [], np.zeros((len(EMOTIONS), len(EMOTIONS)), np.int64)
     preds, gts, closures = [], [], []
+    baselines = speaker_baselines(model, split, idx) if emotion_mode == "auto" else {}
     for i in tqdm(idx, desc="eval", leave=False):
         emo = int(split.emotion[i])
         control = EMOTIONS[emo] if emotion_mode == "label" else "auto"
         r = model.utterance(split.pcm_of(i), SAMPLE_RATE, emotion=control,
-                            intensity=float(split.intensity[i]), style=0)
+                            intensity=float(split.intensity[i]), style=0,
+                            baseline=baselines.get(i))
         gt = split.bs_of(i).astype(np.float32)
         k = min(len(gt), len(r.frames))
         lve, eve = lve_eve(r.frames[:k], gt[:k], basis)
@@ -206,10 +254,41 @@ def evaluate_model(model, split, idx, basis, emotion_mode: str = "auto",
     out["confusion"] = conf.tolist()
     out["emotion_accuracy"] = float(np.trace(conf) / max(conf.sum(), 1))
     out["jaw_peak_ratio"] = jaw_peak_ratio(preds, gts)
+    if emotion_mode == "auto":
+        out["emotion_protocol"] = ("recognised from prosody against the speaker's other held-out "
+                                   "utterances (unlabelled)" if baselines else
+                                   "recognised by the model's emotion head, clip alone")
+        out.update(recognition_regimes(model, split, idx))
     if phonemes is not None:
         out["bilabial_closure_rate"] = bilabial_closure_rate(closures)
         out["n_bilabials"] = len(closures)
     return out
+
+
+def stream_lve(model, split, idx, basis, chunk_s: float = 0.1) -> dict:
+    """LVE of the same held-out utterances decoded as a live stream (chunks of `chunk_s`, emotion
+    `auto` re-recognised as the audio arrives, against the speaker's other utterances), next to
+    the look-ahead the stream needed."""
+    import copy
+
+    baselines = speaker_baselines(model, split, idx)
+    chunk = int(chunk_s * SAMPLE_RATE)
+    lves, lookahead = [], 0.0
+    for i in idx:
+        if i in baselines:
+            model.set_baseline("eval", copy.deepcopy(baselines[i]))
+        st = model.stream(emotion="auto", intensity=float(split.intensity[i]), style=0,
+                          speaker="eval")
+        pcm = split.pcm_of(i)
+        frames = [st.push(pcm[a:a + chunk]) for a in range(0, len(pcm), chunk)] + [st.finish()]
+        lookahead = st.lookahead_s
+        pred = np.concatenate(frames)
+        gt = split.bs_of(i).astype(np.float32)
+        k = min(len(gt), len(pred))
+        lves.append(lve_eve(pred[:k], gt[:k], basis)[0])
+    return {"stream_lve_mm": float(np.concatenate(lves).mean()),
+            "stream_chunk_ms": chunk_s * 1000, "stream_algorithmic_lookahead_ms":
+            round(lookahead * 1000, 1)}
 
 
 def split_phonemes(split_path: Path) -> list[tuple[Phoneme, ...]]:
@@ -289,6 +368,7 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
         report[name] = evaluate_model(m, test, idx, basis, phonemes=phonemes)
         report[name]["checkpoint"] = str(path)
     full = Audio2BS.load(checkpoint, threads=threads)
+    report["full_stream"] = stream_lve(full, test, idx, basis)
     report["real_speech"] = real_speech_report(full, realspeech_cache)
     report["full_label_control"] = evaluate_model(full, test, idx, basis, emotion_mode="label",
                                                   phonemes=phonemes)
@@ -311,6 +391,9 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
                          "lve_mm_one_encoder": g("one_encoder", "lve_mm"),
                          "lve_mm_baseline": g("baseline", "lve_mm"),
                          "emotion_accuracy": g("full", "emotion_accuracy"),
+                         "emotion_accuracy_cold": g("full", "emotion_accuracy_cold"),
+                         "emotion_accuracy_online": g("full", "emotion_accuracy_online"),
+                         "stream_lve_mm": g("full_stream", "stream_lve_mm"),
                          "jaw_peak_ratio": g("full", "jaw_peak_ratio"),
                          "bilabial_closure_rate": g("full", "bilabial_closure_rate")}
     real = report["real_speech"]

@@ -61,7 +61,13 @@ class PairSampler:
         groups: dict[int, list[int]] = {}
         for i, g in enumerate(split.group):
             groups.setdefault(int(g), []).append(i)
-        self.groups = [v for v in groups.values() if len(v) >= 2]
+        real = split.extra.get("real", np.zeros(len(split), bool))
+        usable = [v for v in groups.values() if len(v) >= 2]
+        # real recordings (one speaker, neutral: each group is a clip and its augmented copy)
+        # are drawn for a fixed share of the pairs, so they teach the channel and the voice
+        # without crowding out the emotional pairs the cross-reconstruction needs
+        self.groups = [v for v in usable if not real[v[0]]]
+        self.real_groups = [v for v in usable if real[v[0]]]
         if not self.groups:
             raise ValueError("the corpus has no group with two emotions of one sentence; build "
                              "it with at least two emotions")
@@ -96,8 +102,10 @@ class PairSampler:
         """Padded arrays for batch_pairs pairs; index 0 = a, 1 = b."""
         cfg, rng, s = self.cfg, self.rng, self.split
         items = []
+        share = getattr(cfg, "real_pair_fraction", 0.0) if self.real_groups else 0.0
         for _ in range(cfg.batch_pairs):
-            g = self.groups[rng.integers(len(self.groups))]
+            pool = self.real_groups if share and rng.random() < share else self.groups
+            g = pool[rng.integers(len(pool))]
             a, b = rng.choice(g, 2, replace=False)
             items.append((int(a), int(b)))
         seqs = []  # per sequence: feats, own bs, other's bs warped onto it

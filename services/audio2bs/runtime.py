@@ -99,6 +99,11 @@ class Audio2BS:
                 self._baselines[speaker] = self.recogniser.new_baseline()
             return self._baselines[speaker]
 
+    def set_baseline(self, speaker: str, baseline) -> None:
+        """Judge `speaker` against `baseline` from now on (e.g. one saved from a session)."""
+        with self._baselines_lock:
+            self._baselines[speaker] = baseline
+
     def recognise(self, pcm16k: np.ndarray, speaker: str | None = None, baseline=None,
                   remember: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(posterior (7,), prosody vector) of one utterance, judged against `baseline` (or

@@ -53,6 +53,7 @@ class TrainConfig:
     lambda_landmark: float = 0.0  # mm^2 on the virtual face (model.LossWeights.landmark)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
+    real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them
     max_frames: int = 120  # random crop of long utterances (4 s): bounds the step time
     ablation: str = "none"
     seed: int = 0
@@ -111,6 +112,37 @@ def save_run_checkpoint(path: Path, net, cfg: TrainConfig, mean, std, step: int,
 
 
 # -- the loop --------------------------------------------------------------------------------
+
+def fit_recogniser(split: Split, seed: int = 0):
+    """The prosody emotion recogniser (recognise.py) fitted on the split's synthesized
+    utterances, or None for a corpus stored without prosody vectors (built before them)."""
+    from services.audio2bs.recognise import RecogniserConfig, train_recogniser
+
+    vecs = split.extra.get("prosody")
+    if vecs is None:
+        log.warning("the corpus has no prosody vectors: no emotion recogniser in this checkpoint "
+                    "(rebuild the corpus with --rebuild-corpus to get one)")
+        return None
+    synthetic = ~split.extra.get("real", np.zeros(len(split), bool))  # real ones: one speaker,
+    # neutral only; its baseline would sit at neutral, unlike every synthesized voice's
+    return train_recogniser(vecs[synthetic], split.emotion[synthetic], split.voice[synthetic],
+                            RecogniserConfig(seed=seed))
+
+
+def attach_recogniser(checkpoint: Path, split: Split, seed: int = 0) -> bool:
+    """Fit the recogniser and store it in an existing checkpoint (the network is unchanged)."""
+    import torch
+
+    rec = fit_recogniser(split, seed)
+    if rec is None:
+        return False
+    ck = load_checkpoint(checkpoint)
+    ck["emotion_recogniser"] = rec.to_state()
+    tmp = Path(checkpoint).with_suffix(".tmp")
+    torch.save(ck, tmp)
+    tmp.replace(checkpoint)
+    return True
+
 
 def validate(net, sampler: PairSampler, cfg: TrainConfig, batches: int = 4,
              basis=None) -> dict:
@@ -203,6 +235,9 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
     net.eval()
     final = run_dir / "final.pt"
     extra = {"parameters": count_parameters(net), "ablation": cfg.ablation}
+    recogniser = fit_recogniser(train_split, cfg.seed)
+    if recogniser is not None:
+        extra["emotion_recogniser"] = recogniser.to_state()
     save_run_checkpoint(final, net, cfg, mean, std, step, history, extra=extra)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
