@@ -13,6 +13,11 @@ from twin.face_model import FaceModel
 from twin.head_pose import REST, Pose, PoseReader
 
 DEFAULT_IDENTITY = "astronaut"  # see TwinConfig.identity for the measurements
+# The identity whose rest face reads neutral to an expression classifier trained on human faces
+# (face-api's: neutral 0.96; the astronaut reads happy 1.00 even with her smile made neutral):
+# `morpheus eval expressions` performs on it. Not the default, as MediaPipe follows 20 of the 26
+# expression motors on it in the sweep test (the glasses): see twin/README.md.
+NEUTRAL_IDENTITY = "hopper"
 HEAD_IPD_MM = 63.0  # the twin head's interpupillary distance: fixes its millimetre scale
 
 

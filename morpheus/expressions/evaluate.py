@@ -43,7 +43,9 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=12,
                    help="frames scored per utterance and half (spread evenly over it)")
     p.add_argument("--twin-identity", default=None,
-                   help="the twin's face (`[twin] identity`; default: the twin's own default)")
+                   help="the twin's face (`[twin] identity`); default: its neutral identity "
+                        "(twin.face.NEUTRAL_IDENTITY, hopper), the control's rest face reading "
+                        "neutral; the twin's default (astronaut) smiles at rest")
 
 
 # -- scoring (pure: readings in, figures out) -----------------------------------------------------
@@ -91,8 +93,7 @@ def _perform_all(spec, args, emotions, sentences, out: Path) -> list[Utterance]:
     from services.audio2bs.say_cli import synthesize_utterance
     from shared.speech import SAMPLE_RATE
 
-    stage_args = {"twin": ["--set", f"identity={args.twin_identity}"]} if args.twin_identity \
-        else {}
+    stage_args = {} if args.connect else {"twin": ["--set", f"identity={args.twin_identity}"]}
     done = []
     with Performer(spec, args.robot, out, connect=args.connect, stage_args=stage_args,
                    echo=lambda line: None, zenoh_config=args.zenoh_config) as pf:
@@ -166,6 +167,10 @@ def run(args) -> int:
         raise ValueError(f"--sentences must be in 1..{len(SENTENCES)}")
     if not 1 <= args.frames <= 100:
         raise ValueError("--frames must be in 1..100")
+    if args.twin_identity is None:
+        from twin.face import NEUTRAL_IDENTITY
+
+        args.twin_identity = NEUTRAL_IDENTITY
     spec = load_spec(args.robot)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -200,6 +205,7 @@ def run(args) -> int:
                "virtual_neutral_read_as": virtual_fig["neutral_read_as"],
                "confusion": robot_fig["confusion"],
                "virtual_confusion": virtual_fig["confusion"],
+               "face": "a head" if args.connect else f"twin {args.twin_identity}",
                "utterances": len(performed), "utterances_played": len(played),
                "frames_per_half": args.frames, "labels": list(LABELS)}
     seconds = {"perform": round(t_performed - t_start, 1),
