@@ -13,10 +13,10 @@ All on 16 kHz float audio. Each effect has a probability and its ranges in one f
 `AugmentConfig` gathers them with the order of the chain (speaker -> room -> noise -> microphone ->
 level -> channel, the order a real recording goes through).
 
-Cost, CPU per second of corpus audio (2-core development machine): the default chain 4.9 ms
-(vocal tract 2.8, pitch 6.2, room 0.8, noise 0.2-0.7, microphone 0.6, channel 0.1-1.0 when on),
-against 7.4 ms for synthesis, resampling and log-mel; on 70 % of the 4.1 h of training audio about
-50 s of CPU, some 25 s of a corpus build that took 2:40 beside a running training.
+Cost, CPU per second of corpus audio (2-core development machine, beside a training): the
+default chain 6.0 ms (vocal tract 2.8-7.4, pitch 7.4-8.2, room 0.9, noise 0.3-0.8, microphone 0.8,
+channel 0.1-1.1 when on), against 8.5 ms for synthesis, resampling and log-mel; on 70 % of the
+4.1 h of training audio about 60 s of CPU, some 30 s of a corpus build that took 2:40.
 """
 from __future__ import annotations
 
@@ -106,63 +106,63 @@ def warp_vocal_tract(x: np.ndarray, factor: float, cfg: VocalTract = VocalTract(
 
 @dataclass(frozen=True)
 class Pitch:
-    """Pitch shift in semitones, formants and every frame's time kept."""
+    """Pitch shift in semitones; duration, formants' timing and every onset kept (WSOLA)."""
     p: float = 0.4
     semitones: tuple[float, float] = (-3.0, 3.0)
-    n_fft: int = 512
-    lifter: int = 30
+    frame_ms: float = 10.0  # WSOLA hop; its windows are twice as long
+    # how far a segment may be read from its nominal place to continue the waveform: half the
+    # longest pitch period (70 Hz); 5 ms broke a 76 Hz voice. It bounds the timing error.
+    tolerance_ms: float = 7.0
 
     def __post_init__(self):
         _check_p(self.p)
         _check_range("semitones", self.semitones, -12.0, 12.0)
+        if not 2.0 <= self.frame_ms <= 40.0 or not 0.0 <= self.tolerance_ms <= self.frame_ms:
+            raise ValueError("frame_ms must be in [2, 40] and tolerance_ms in [0, frame_ms]")
 
 
 def shift_pitch(x: np.ndarray, semitones: float, cfg: Pitch = Pitch()) -> np.ndarray:
-    """Move the harmonics by 2^(semitones/12) inside each STFT frame, keeping the envelope.
+    """Resample by 2^(semitones/12) (pitch and formants move, duration shrinks or grows), then
+    stretch back to the original length with WSOLA, which copies waveform segments, each read
+    within `tolerance_ms` of where it belongs, so no part of the utterance moves by more.
 
-    Unlike the usual stretch-then-resample (librosa's pitch_shift, whose phase vocoder smeared
-    onsets by up to 12 ms here), no frame moves in time: each frame's fine structure is
-    resampled along frequency, and the phases are rebuilt by accumulating each bin's scaled
-    instantaneous frequency from frame to frame (a phase vocoder along frequency, not time).
+    Frame-domain alternatives smeared onsets over their window: librosa's pitch_shift (phase
+    vocoder, then resampling) by up to 12 ms, a shift of the harmonics inside each STFT frame by
+    up to 17 ms. WSOLA reads the nominal place wherever the signal is silent, so a word after
+    a pause starts on time.
     """
+    from scipy.signal import resample
+
+    n = len(x)
     r = 2.0 ** (semitones / 12.0)
-    spec = _stft(x, cfg.n_fft)
-    hop = cfg.n_fft // 4
-    logmag = np.log(np.abs(spec) + 1e-6)
-    env = _envelope(logmag, cfg.lifter)
-    new_log = _along_frequency(logmag - env, r) + env  # harmonics move, the envelope stays
-    omega = 2 * np.pi * np.arange(spec.shape[0]) * hop / cfg.n_fft  # expected advance per hop
-    dphi = np.diff(np.angle(spec), axis=1, prepend=0.0) - omega[:, None]
-    dphi = np.mod(dphi + np.pi, 2 * np.pi) - np.pi + omega[:, None]  # true advance per hop
-    src = np.clip(np.round(np.arange(spec.shape[0]) / r).astype(np.int64), 0, spec.shape[0] - 1)
-    acc = np.cumsum(r * dphi[src], axis=1)
-    # Phase reset at onsets (frames > 6 dB louder than the one before): there the original
-    # phases are kept, so the overlapping windows of an onset add up coherently instead of
-    # spreading its energy over the window (accumulated phases moved onsets up to 10 ms early)
-    energy = np.log10(np.sum(np.abs(spec) ** 2, axis=0) + 1e-10)
-    reset = np.concatenate([[True], np.diff(energy) > 0.6])
-    last = np.maximum.accumulate(np.where(reset, np.arange(len(reset)), 0))
-    phase = np.angle(spec)[:, last] + acc - acc[:, last]
-    y = _istft(np.exp(new_log) * np.exp(1j * phase), cfg.n_fft, len(x))
-    return _limit_to_envelope(y, x)
-
-
-def _limit_to_envelope(y: np.ndarray, x: np.ndarray, frame: int = 64,
-                       headroom: float = 2.0) -> np.ndarray:
-    """Pre-echo suppression: y no louder than `headroom` times x in any 4 ms frame.
-
-    Rebuilt phases do not cancel across overlapping windows, so a frame-domain effect spreads
-    an onset's energy over its whole 32 ms window, into the silence before (measured: onsets
-    12 ms early). Where the original was quiet the result must be quiet too.
-    """
-    n = len(x) // frame * frame
-    if n == 0:
-        return y
-    rms = lambda s: np.sqrt(np.mean(s[:n].astype(np.float64).reshape(-1, frame) ** 2, 1))  # noqa: E731
-    g = np.minimum(1.0, headroom * (rms(x) + 1e-5) / (rms(y) + 1e-5))
-    centres = np.arange(len(g)) * frame + frame / 2
-    gain = np.interp(np.arange(len(y)), centres, g)
-    return (y * gain).astype(np.float32)
+    z = resample(x.astype(np.float64), max(int(round(n / r)), 2))  # FFT: no delay
+    hop = max(int(cfg.frame_ms * SAMPLE_RATE / 1000), 1)
+    tol = int(cfg.tolerance_ms * SAMPLE_RATE / 1000)
+    size = 2 * hop
+    window = np.hanning(size + 1)[:size]  # periodic Hann: windows a hop apart sum to 1
+    pad = tol + size
+    zp = np.pad(z, (pad, pad + size))
+    scale = len(z) / n
+    y = np.zeros(n + 2 * size)
+    prev = None
+    for k in range(n // hop + 2):
+        nominal = int(round(k * hop * scale)) - hop  # the window is centred on k * hop
+        p = nominal
+        if prev is not None:
+            target = zp[pad + prev + hop:pad + prev + hop + size]  # what would continue it
+            energy = float(np.dot(target, target))
+            if energy > 1e-10:
+                lo = nominal - tol
+                seg = zp[pad + lo:pad + lo + size + 2 * tol]
+                c = np.correlate(seg, target, "valid")
+                c /= np.sqrt(np.convolve(seg ** 2, np.ones(size), "valid") * energy + 1e-20)
+                # a small pull towards the nominal place: of near-equal matches (one pitch
+                # period apart) the nearest wins, so the reading place does not drift
+                c -= 0.2 * np.abs(np.arange(len(c)) - tol) / max(tol, 1)
+                p = lo + int(np.argmax(c))
+        y[k * hop:k * hop + size] += window * zp[pad + p:pad + p + size]
+        prev = p
+    return y[hop:hop + n].astype(np.float32)
 
 
 # -- room: image-source shoebox impulse responses ---------------------------------------------
