@@ -26,8 +26,10 @@ import numpy as np
 
 from services.audio2bs import features
 from services.audio2bs.augment import AugmentConfig, augment
+from services.audio2bs.corpus_real import REAL_VOICE, real_training_part
 from services.audio2bs.espeak import Phoneme, Prosody, WordTiming, synthesize
 from services.audio2bs.groundtruth import FaceStyle, ground_truth
+from services.audio2bs.prosody import prosody_features
 from shared.emotions import EMOTION_INDEX, EMOTIONS
 from shared.speech import FPS, SAMPLE_RATE
 
@@ -110,6 +112,11 @@ class CorpusConfig:
     augment: float = 0.7  # probability that a training utterance is domain-randomised at all
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)  # what that does
     emotional_timing: bool = True  # word-by-word timing per emotion (False: the first corpus's)
+    # the real recordings' TRAIN split (corpus_real.py; fetched once with
+    # `python -m services.audio2bs.realspeech`); the corpus is built without them, with a
+    # warning, where they are not fetched
+    real_speech: bool = True
+    real_speech_cache: str = ""  # where they were fetched ("": realspeech.DEFAULT_CACHE)
     seed: int = 0
     workers: int = 2  # processes (the machine has 2 cores)
 
@@ -351,7 +358,8 @@ def render(item: Item, keep_pcm: bool = False,
     bs = ground_truth(speech.phonemes, k, item.emotion, item.intensity,
                       FaceStyle.from_seed(item.voice_index))
     out = {"mel": features.logmel(pcm).astype(np.float16), "bs": bs.astype(np.float16),
-           "phonemes": [(p.name, p.start_s, p.end_s) for p in speech.phonemes]}
+           "phonemes": [(p.name, p.start_s, p.end_s) for p in speech.phonemes],
+           "prosody": prosody_features(pcm)}  # what the emotion recogniser learns from
     if keep_pcm:
         out["pcm"] = np.round(np.clip(pcm, -1, 1) * 32767).astype(np.int16)
     return out
@@ -397,7 +405,9 @@ def pack(items: list[Item], rendered: list[dict]) -> dict[str, np.ndarray]:
            "sentence": np.array([i.sentence for i in items], np.int64),
            "group": np.array([i.group for i in items], np.int64),
            "text": np.array([i.text for i in items]),
-           "phonemes": np.array([json.dumps(r["phonemes"]) for r in rendered])}
+           "phonemes": np.array([json.dumps(r["phonemes"]) for r in rendered]),
+           "prosody": np.stack([r["prosody"] for r in rendered]).astype(np.float32),
+           "real": np.array([i.voice == REAL_VOICE for i in items], bool)}
     if "pcm" in rendered[0]:
         out["pcm"] = np.concatenate([r["pcm"] for r in rendered])
         out["pcm_off"] = offsets("pcm")
@@ -428,6 +438,14 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
                 rendered.extend(_render_many((c, keep, cfg.augmentation)))
                 bar.update(len(c))
         bar.close()
+        if split == "train" and cfg.real_speech:
+            real = real_training_part(Path(cfg.real_speech_cache) if cfg.real_speech_cache
+                                      else None, len(cfg.train_voices) + len(cfg.test_voices),
+                                      max(it.group for it in items) + 1 + 10_000, cfg.seed,
+                                      cfg.augmentation)
+            items = items + [Item(**fields) for fields, _ in real]
+            rendered = rendered + [r for _, r in real]
+            log.info("corpus: %d real training clips", len(real))
         path = out_dir / f"{split}.npz"
         np.savez(path, **pack(items, rendered))
         paths[split] = path
@@ -435,6 +453,11 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
             "emotions": list(cfg.emotions), "fps": FPS, "sample_rate": SAMPLE_RATE}
     (out_dir / "corpus.json").write_text(json.dumps(meta, indent=1))
     return paths
+
+
+# Per-utterance columns a split may hold beyond the core ones (older corpora lack them):
+# prosody vectors (the emotion recogniser's input) and which clips are real recordings.
+PER_UTTERANCE_EXTRA = ("prosody", "real")
 
 
 @dataclass
@@ -484,7 +507,8 @@ class Split:
             pcm, po = cat(self.pcm_of)
         sel = np.asarray(idx)
         return Split(mel, mo, bs, bo, self.emotion[sel], self.intensity[sel], self.voice[sel],
-                     self.sentence[sel], self.group[sel], self.text[sel], pcm, po)
+                     self.sentence[sel], self.group[sel], self.text[sel], pcm, po,
+                     {k: v[sel] for k, v in self.extra.items()})
 
 
 def load_split(path: Path) -> Split:
@@ -497,7 +521,8 @@ def load_split(path: Path) -> Split:
     return Split(mel=d["mel"], mel_off=d["mel_off"], bs=d["bs"], bs_off=d["bs_off"],
                  emotion=d["emotion"], intensity=d["intensity"], voice=d["voice"],
                  sentence=d["sentence"], group=d["group"], text=d["text"],
-                 pcm=d.get("pcm"), pcm_off=d.get("pcm_off"))
+                 pcm=d.get("pcm"), pcm_off=d.get("pcm_off"),
+                 extra={k: d[k] for k in PER_UTTERANCE_EXTRA if k in d})
 
 
 def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True) -> dict[str, Path]:

@@ -61,7 +61,7 @@ class PairSampler:
         groups: dict[int, list[int]] = {}
         for i, g in enumerate(split.group):
             groups.setdefault(int(g), []).append(i)
-        real = split.extra.get("real", np.zeros(len(split), bool))
+        real = self.real = split.extra.get("real", np.zeros(len(split), bool))
         usable = [v for v in groups.values() if len(v) >= 2]
         # real recordings (one speaker, neutral: each group is a clip and its augmented copy)
         # are drawn for a fixed share of the pairs, so they teach the channel and the voice
@@ -128,10 +128,10 @@ class PairSampler:
         idx = np.array([x for pair in items for x in pair])
         style = s.voice[idx] + 1  # style k + 1 is training voice k; unseen voices get style 0
         known = (style < cfg.model.n_styles) & (rng.random(n) < cfg.style_known_p)
-        style = np.where(known, style, 0)
+        style = np.where(known & ~self.real[idx], style, 0)  # a real speaker has no style id
         return {"feat": feat, "own": own, "other": other, "mask": mask,
                 "emotion": s.emotion[idx], "intensity": s.intensity[idx], "style": style,
-                "label_ctl": rng.random(n) < cfg.label_control_p}
+                "label_ctl": rng.random(n) < cfg.label_control_p, "real": self.real[idx]}
 
 
 def norm_stats(split: Split) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,8 @@ TINY = ModelConfig(d_model=32, d_emotion=16, n_heads=2, d_ff=64, attn_past=8)
 @pytest.fixture(scope="module")
 def tiny_corpus(tmp_path_factory):
     cfg = CorpusConfig(train_sentences=3, test_sentences=1, train_voices=("en-us+m1", "en+f1"),
-                       test_voices=("en-us+m7",), emotions=("neutral", "happy", "sad"), workers=1)
+                       test_voices=("en-us+m7",), emotions=("neutral", "happy", "sad"), workers=1,
+                       real_speech=False)
     paths = build_corpus(tmp_path_factory.mktemp("corpus"), cfg, progress=False)
     return load_split(paths["train"]), load_split(paths["test"])
 
