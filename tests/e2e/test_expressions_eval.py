@@ -1,5 +1,9 @@
 """`morpheus eval expressions` scoring: what counts as recognised, and the independent classifier
 (face-api's expression network in tools/js) on frames whose expression is known."""
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -47,3 +51,25 @@ def test_classifier_reads_the_smiling_astronaut_happy_hopper_neutral_and_no_face
     assert got["accuracy"]["happy"] == 1.0, readings[0].probs
     assert got["neutral_read_as"]["label"] == "neutral", readings[1].probs
     assert got["confusion"]["fear"] == {"no_face": 1.0}
+
+
+@pytest.mark.slow
+def test_eval_expressions_command_reads_the_neutral_control_neutral_and_happy_happier(tmp_path):
+    """The command end to end, through the real services on the twin's neutral identity: one
+    sentence, the control and happy, 5 frames a half (~35 s)."""
+    reason = missing_reason()
+    if reason:
+        pytest.skip(reason)
+    res = subprocess.run([sys.executable, "-m", "morpheus", "eval", "expressions", "--emotions",
+                          "happy,neutral", "--sentences", "1", "--frames", "5", "--out",
+                          str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    last = json.loads(res.stdout.strip().splitlines()[-1])
+    assert set(last) >= {"robot_accuracy", "virtual_accuracy", "neutral_read_as", "confusion"}
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["figures"]["utterances_played"] == 2
+    assert report["figures"]["face"] == "twin hopper"
+    assert last["neutral_read_as"]["label"] == "neutral", last["confusion"]
+    happy_read_happy = last["robot_accuracy"]["happy"]
+    assert happy_read_happy > last["confusion"]["neutral"].get("happy", 0.0), last["confusion"]
+    assert (tmp_path / "expressions.png").stat().st_size > 0
