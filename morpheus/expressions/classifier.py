@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 JS_DIR = ROOT / "tools" / "js"
 SCRIPT = JS_DIR / "read-expressions.cjs"
 PACKAGE = JS_DIR / "node_modules" / "@vladmandic" / "face-api"
+WASM = JS_DIR / "node_modules" / "@tensorflow" / "tfjs-backend-wasm"
 # The classifier's labels, in our names (the paper's fear and disgust).
 LABELS = ("neutral", "happy", "sad", "angry", "fear", "disgust", "surprised")
 _THEIRS = {"fearful": "fear", "disgusted": "disgust"}
@@ -50,9 +51,10 @@ def missing_reason() -> str | None:
     if shutil.which("node") is None:
         return ("node is not installed: the expression classifier (tools/js) needs Node.js >= 18 "
                 "(apt-get install nodejs npm, then make install)")
-    if not PACKAGE.is_dir():
-        return ("tools/js/node_modules/@vladmandic/face-api is missing: run `npm ci` in tools/js "
-                "(make install does it where npm exists)")
+    for package in (PACKAGE, WASM):
+        if not package.is_dir():
+            return (f"tools/js/node_modules/{package.parent.name}/{package.name} is missing: run "
+                    f"`npm ci` in tools/js (make install does it where npm exists)")
     return None
 
 
