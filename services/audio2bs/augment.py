@@ -5,9 +5,9 @@ A model trained on one synthesizer's studio-clean output learns that synthesizer
 randomise what it should not rely on (vocal-tract length, pitch, room, noise, channel, level,
 microphone) while keeping what the labels depend on: the timing. Every effect returns exactly as
 many samples as it gets, and none delays the signal: filters are zero-phase (forward-backward or
-applied as a real gain in the frequency domain), resampling is polyphase with its delay
-compensated, and each room impulse response has its direct path at sample 0 with the largest
-amplitude. `tests/audio2bs/test_augment.py` checks this on speech with known phoneme times.
+applied as a real gain in the frequency domain), resampling is polyphase or FFT-based (no
+delay), the pitch shift reads each segment within 7 ms of its place, and each room impulse
+response has its direct path at sample 0 with the largest amplitude. `tests/audio2bs/test_augment.py` checks this on speech with known phoneme times.
 
 All on 16 kHz float audio. Each effect has a probability and its ranges in one frozen dataclass;
 `AugmentConfig` gathers them with the order of the chain (speaker -> room -> noise -> microphone ->
@@ -239,7 +239,7 @@ def shoebox_rir(rng: np.random.Generator, cfg: Room = Room(),
     np.add.at(h, np.minimum(i0 + 1, n_taps - 1), amp[keep] * frac)
     # diffuse tail: after the image sources thin out, exponential decay at the room's RT60, its
     # level continuing the image-source response's energy at that time
-    t_mix = int(np.percentile(delay, 50))
+    t_mix = min(int(np.percentile(delay, 50)), n_taps - 1)  # a short RT60 in a big room
     t = np.arange(n_taps)
     decay = np.exp(-6.9 * t / (rt60 * sr))  # -60 dB in rt60 (amplitude: ln(1000))
     win = slice(max(t_mix - sr // 100, 1), max(t_mix, 2))

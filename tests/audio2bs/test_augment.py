@@ -169,6 +169,13 @@ def test_room_impulse_response_starts_with_its_direct_path_and_decays():
         q = len(h) // 4
         assert np.sum(h[1:q] ** 2) > 10 * np.sum(h[-q:] ** 2)  # an exponential tail
         assert np.count_nonzero(np.abs(h[1:q]) > 0.05) > 5  # discrete early reflections
+    # and no room at the ends of the ranges breaks that (a short RT60 in a big room once did)
+    for cfg in (A.Room(absorption=(0.9, 1.0), size_m=((20, 50), (20, 50), (3, 10))),
+                A.Room(absorption=(0.01, 0.05), size_m=((1.5, 2), (1.5, 2), (1.5, 2)),
+                       distance_m=(0.05, 0.3))):
+        for seed in range(30):
+            h = A.shoebox_rir(_rng(seed), cfg)
+            assert h[0] == 1.0 and np.argmax(np.abs(h)) == 0 and np.all(np.isfinite(h))
 
 
 def test_noise_colours_have_their_spectral_slopes():
