@@ -214,3 +214,47 @@ def test_configs_reject_ranges_outside_their_limits():
         A.Level(p=1.5)
     with pytest.raises(ValueError):
         A.Channel(codecs=("opus",))
+
+
+@pytest.fixture(scope="module")
+def voiced():
+    s = synthesize("we are going to the beach tomorrow", Prosody("en-us+f2"))
+    return features.resample(s.pcm, s.sample_rate).astype(np.float32)
+
+
+def test_pitch_shift_moves_the_pitch_by_the_requested_interval(voiced):
+    import librosa
+
+    def f0(x):
+        f, _, _ = librosa.pyin(x, fmin=60, fmax=500, sr=SAMPLE_RATE, frame_length=1024)
+        return np.nanmedian(f)
+
+    base = f0(voiced)
+    for st in (-3.0, 3.0):
+        assert f0(A.shift_pitch(voiced, st)) == pytest.approx(base * 2 ** (st / 12), rel=0.02)
+
+
+def test_vocal_tract_warp_moves_the_spectral_envelope_not_the_pitch(voiced):
+    import librosa
+
+    f = librosa.fft_frequencies(sr=SAMPLE_RATE, n_fft=1024)
+    band = (f > 200) & (f < 5000)
+
+    def spectrum(x):  # long-term average log spectrum of the speech frames
+        p = np.abs(librosa.stft(x, n_fft=1024)) ** 2
+        e = p.sum(0)
+        return np.log(p[:, e > 0.01 * e.max()].mean(1) + 1e-10)
+
+    def warp_factor(x, y):  # the frequency scaling that best maps x's spectrum onto y's
+        sx, sy = spectrum(x), spectrum(y)
+        return max(np.arange(0.7, 1.4, 0.01), key=lambda a: np.corrcoef(
+            np.interp(f[band] / a, f, sx), sy[band])[0, 1])
+
+    def f0(x):
+        return np.nanmedian(librosa.pyin(x, fmin=60, fmax=500, sr=SAMPLE_RATE,
+                                         frame_length=1024)[0])
+
+    for factor in (0.85, 1.2):
+        y = A.warp_vocal_tract(voiced, factor)
+        assert warp_factor(voiced, y) == pytest.approx(factor, abs=0.05)  # measured 0.88, 1.20
+        assert f0(y) == pytest.approx(f0(voiced), rel=0.02)
