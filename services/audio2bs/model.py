@@ -191,9 +191,12 @@ class ModelConfig:
     d_ff: int = 256
     conv_kernel: int = 5
     enc_layers: int = 3
-    enc_future: tuple[int, ...] = (1, 1, 0)  # look-ahead of each content conv, frames
+    # Look-ahead: one frame in all (33 ms; with the features' 28 ms, a frame is final 61 ms
+    # after its time). Measured at 400 training steps, look-ahead 4 frames (the first shipped
+    # model) and 1 frame gave the same held-out LVE (2.249 vs 2.250 mm).
+    enc_future: tuple[int, ...] = (1, 0, 0)  # look-ahead of each content conv, frames
     attn_past: int = 20  # frames each self-attention layer sees back (0.67 s)
-    attn_future: int = 1  # and ahead
+    attn_future: int = 0  # and ahead
     n_emotions: int = len(EMOTIONS)
     n_styles: int = 9  # style 0 = "any speaker", 1..8 = the training voices
     guide_tokens: int = 4  # tokens the emotion vector is split into for the guided attention
@@ -498,8 +501,10 @@ class LossWeights:
     # Squared landmark error (mm^2) on the virtual face's lips, eyes and brows: the space LVE is
     # measured in. Coefficient MSE weighs a unit of jawOpen (lips move ~10 mm) like a unit of
     # a cheek coefficient (~1 mm), and its regression to the mean under-opened the jaw (peaks
-    # ~0.3 where the truth reached 0.6). 0 turns it off (the checkpoints before it).
-    landmark: float = 0.0
+    # ~0.3 where the truth reached 0.6). 0 turns it off (the checkpoints before it). Measured at
+    # 400 steps (held-out LVE mm / jawOpen 95th-percentile ratio): 0 -> 2.250 / 0.66,
+    # 0.002 -> 2.125 / 0.73, 0.015 -> 1.898 / 0.84, 0.04 -> 1.801 / 0.90, 0.1 -> 1.743 / 0.96.
+    landmark: float = 0.1
 
 
 def _masked_mse(pred, target, mask):
@@ -561,8 +566,8 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
     out = {"emotion": cross_entropy(logits, emotion),
            "tie": ((z_label - z_audio.detach()) ** 2).mean()}
     use_landmarks = weights.landmark > 0
-    if use_landmarks and basis is None:
-        raise ValueError("LossWeights.landmark > 0 needs the landmark basis (landmark_basis())")
+    if use_landmarks and basis is None:  # callers in a loop pass it once (train.py)
+        basis = landmark_basis(device)
     own = net.decode(c, mask, z, inten, style)
     out["self"] = _masked_mse(own, t["own"], mask)
     vel = _velocity(own, t["own"], mask)

@@ -238,9 +238,12 @@ class Stream:
     """
 
     # With a recogniser, `auto` is re-recognised from the last RECOGNISE_WINDOW_S of audio every
-    # RECOGNISE_EVERY_S (prosody needs whole phrases; 84 ms of compute per 10 s of audio here).
-    RECOGNISE_EVERY_S = 1.0
-    RECOGNISE_WINDOW_S = 20.0
+    # RECOGNISE_EVERY_S (prosody needs whole phrases; 84 ms of compute per 10 s of audio here;
+    # held-out stream LVE 1.756 mm re-recognising every 1 s, 1.733 every 0.5 s, 1.721 every 0.3 s;
+    # a 20 s window made every fifth 100 ms chunk cost ~116 ms in `morpheus bench audio2bs`
+    # (p95), 6 s keeps it at 36 ms).
+    RECOGNISE_EVERY_S = 0.5
+    RECOGNISE_WINDOW_S = 6.0
 
     def __init__(self, model: Audio2BS, emotion: str, intensity: float, style: int, rate: int,
                  speaker: str | None = None):

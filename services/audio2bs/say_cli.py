@@ -42,13 +42,16 @@ def synthesize_utterance(text: str, emotion: str, intensity: float, voice: str):
     import numpy as np
 
     from services.audio2bs import features
-    from services.audio2bs.corpus import prosody_for
+    from services.audio2bs.corpus import prosody_for, word_timings
     from services.audio2bs.espeak import synthesize
 
     if not 0 <= intensity <= 1:
         raise ValueError(f"--intensity {intensity} must be in [0, 1]")
     prosody = prosody_for(voice, 0, emotion, intensity)
-    speech = synthesize(text, prosody)
+    # the emotion's word-by-word timing, as the training corpus speaks it (fixed seed: the same
+    # text and emotion always sound the same)
+    words = word_timings(text.split(), emotion, intensity, np.random.default_rng(0))
+    speech = synthesize(text, prosody, words)
     pcm = features.resample(speech.pcm, speech.sample_rate)
     return np.round(np.clip(pcm, -1, 1) * 32767).astype(np.int16), prosody
 

@@ -50,7 +50,7 @@ class TrainConfig:
     lambda_velocity: float = 0.5
     lambda_emotion: float = 0.1
     lambda_tie: float = 0.1
-    lambda_landmark: float = 0.0  # mm^2 on the virtual face (model.LossWeights.landmark)
+    lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them

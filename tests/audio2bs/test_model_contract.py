@@ -3,7 +3,9 @@ the model moved behind `services.audio2bs.model`, and the runtime, checkpoints a
 work with any registered model class (a second one is defined here, in the test, and nothing
 outside model.py knows it).
 
-`shipped_outputs.npz` was recorded at commit 59ec698 (before the refactor) with `record()` below:
+`shipped_outputs.npz` was recorded with `record()` below (first at commit 59ec698, before the model
+contract refactor; again for the checkpoints of issue 12: new corpus, landmark loss, 1-frame
+look-ahead, prosody recogniser):
     .venv/bin/python -m tests.audio2bs.test_model_contract
 """
 from dataclasses import dataclass
@@ -74,15 +76,19 @@ def test_shipped_checkpoint_gives_the_outputs_recorded_before_the_refactor(name)
 
 
 
-def test_a_resaved_shipped_model_records_its_architecture_and_reloads_identically(tmp_path):
-    """The shipped files predate the `architecture` key; saving one adds it, and the copy
-    decodes the same frames."""
+def test_a_checkpoint_without_an_architecture_loads_as_the_shipped_one_and_resaves_with_it(
+        tmp_path):
+    """Checkpoints written before the registry carry no `architecture` (the first shipped
+    files did): they load as the emotion-guided transformer, and saving one adds the key."""
     from services.audio2bs.runtime import Audio2BS
 
     original = Audio2BS.load(MODELS / SHIPPED[0])
-    assert "architecture" not in audio2bs_model.load_checkpoint(MODELS / SHIPPED[0])
-    audio2bs_model.save_checkpoint(tmp_path / "copy.pt", original.net, original.mean,
-                                   original.std, step=0)
+    legacy = audio2bs_model.load_checkpoint(MODELS / SHIPPED[0])
+    legacy.pop("architecture")
+    torch.save(legacy, tmp_path / "legacy.pt")
+    old = Audio2BS.load(tmp_path / "legacy.pt")
+    np.testing.assert_array_equal(outputs(old)["happy"], outputs(original)["happy"])
+    audio2bs_model.save_checkpoint(tmp_path / "copy.pt", old.net, old.mean, old.std, step=0)
     ck = audio2bs_model.load_checkpoint(tmp_path / "copy.pt")
     assert ck["architecture"] == "emotion-guided-transformer" and ck["model_config"]["d_model"] == 96
     copy = Audio2BS.load(tmp_path / "copy.pt")
