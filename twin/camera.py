@@ -43,6 +43,15 @@ ASSETS = Path(__file__).resolve().parent / "assets"
 LIP_PAIRS = tuple(zip(UPPER_LIP_INNER, (78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308)))
 # Each eye's opening as a closed ring: the upper lid corner to corner, then the lower lid back.
 EYE_RINGS = (RIGHT_EYE_UPPER + RIGHT_EYE_LOWER[-2:0:-1], LEFT_EYE_UPPER + LEFT_EYE_LOWER[-2:0:-1])
+# Skin folds (TwinCamera(folds=...), _fold_shading): the compression (1 - the smaller principal
+# stretch) at which the skin starts to buckle, the further compression that makes a full fold,
+# how much darker a full fold's floor is, the scale the strain is smoothed over (the skin's
+# bending length: it does not fold sharper than this), and the soft tissue's thickness.
+FOLD_ONSET = 0.04
+FOLD_FULL = 0.25
+FOLD_DARKEN = 0.45
+FOLD_BLUR_MM = 1.5
+SKIN_THICKNESS_MM = 4.0
 
 
 @dataclass(frozen=True)
@@ -92,7 +101,12 @@ class TwinCamera:
 
     def __init__(self, image: np.ndarray, rest_px: np.ndarray, mm_per_px: float,
                  grid_step: int = 4, light: tuple[float, float, float] = (-0.35, -0.5, 1.0),
-                 shading: float = 1.0):
+                 shading: float = 1.0, folds: float = 0.0, hold: float = 0.0):
+        """`shading`: strength of the Lambert shading of the deformed mesh; `folds`: of the skin's
+        folds and bulges where it is compressed (_fold_shading); `hold`: when > 1, a ring of
+        fixed points at that multiple of the face outline's size (about its centre) holds the
+        warp in place, so the face's motion stays on the face and a little around it (hair,
+        neck and clothes do not follow the chin); 0: only the image border holds it."""
         if rest_px.shape != (NUM_LANDMARKS, 3):
             raise ValueError(f"rest_px must be (468, 3) (x, y, z in pixels), got {rest_px.shape}")
         h, w = image.shape[:2]
@@ -100,8 +114,13 @@ class TwinCamera:
             raise ValueError(f"image size {w}x{h} must be a multiple of grid_step={grid_step}")
         self.image, self.rest_px = np.ascontiguousarray(image), rest_px.astype(np.float64)
         self.mm_per_px, self.step, self.shading = float(mm_per_px), grid_step, shading
+        self.folds = folds
+        if hold and hold <= 1.0:
+            raise ValueError(f"hold={hold}: use 0 (off) or a ring outside the face (> 1, e.g. 1.3)")
+        self._hold = hold
         self.size = (w, h)
-        # Fixed points: the image border and a ring well outside the face hold the warp in place.
+        # Fixed points: the image border (and with `hold`, a ring around the face) hold the warp
+        # in place.
         gh, gw = h // grid_step, w // grid_step
         gy, gx = np.mgrid[0:gh, 0:gw]
         self._grid = np.stack([gx * grid_step + (grid_step - 1) / 2,
@@ -126,12 +145,27 @@ class TwinCamera:
         self.skin = cv2.inpaint(self.image, cv2.dilate(openings, np.ones((3, 3), np.uint8)), 5,
                                 cv2.INPAINT_TELEA)
         self._look: _LookLayers | None = None  # built by prepare_look for a head that looks
+        # Where the rest grid is skin: not the eye openings or the mouth between the inner lips
+        # (a closing lid or mouth squeezes the opening, not skin: it does not fold).
+        holes = np.zeros(self._gshape, np.uint8)
+        mouth = [u for u, _ in LIP_PAIRS] + [lo for _, lo in LIP_PAIRS][::-1]
+        for ring in (*EYE_RINGS, mouth):
+            pts = (self.rest_px[list(ring), :2] - (grid_step - 1) / 2) / grid_step
+            cv2.fillPoly(holes, [np.round(pts * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+        self._skin_grid = 1.0 - cv2.dilate(holes, np.ones((3, 3), np.uint8)).astype(np.float32)
 
     def _interpolation(self, moving: np.ndarray) -> tuple[Delaunay, sparse.csr_matrix]:
         """Triangulation of `moving` points (N, 2) and the image border, and the sparse (grid x N)
         barycentric weights of every grid pixel on the moving points (the border never moves)."""
         w, h = self.size
-        pts = np.vstack([moving, _border_points(w, h, 12)])
+        fixed = [_border_points(w, h, 12)]
+        if self._hold:
+            oval = self.rest_px[list(FACE_OVAL), :2]
+            centre = oval.mean(0)
+            ring = centre + self._hold * (oval - centre)
+            ring = np.vstack([ring, (ring + np.roll(ring, -1, axis=0)) / 2])  # twice as dense
+            fixed.append(ring[(ring >= 0).all(1) & (ring[:, 0] <= w - 1) & (ring[:, 1] <= h - 1)])
+        pts = np.vstack([moving, *fixed])
         tri = Delaunay(pts)
         simplex = tri.find_simplex(self._grid)
         inside = simplex >= 0
@@ -190,6 +224,37 @@ class TwinCamera:
         """Mesh in pixels with z towards the camera (MediaPipe's z grows away from it)."""
         xyz = self.rest_px * np.array([1.0, 1.0, -1.0])
         return xyz + disp_mm * self.px_per_mm
+
+    def _fold_shading(self, fwd: np.ndarray) -> np.ndarray:
+        """Brightness change (gh, gw), on the rest grid, from how the skin is strained by the
+        forward field `fwd` (gh, gw, 2 px): zero where the skin is not deformed.
+
+        Two effects of a soft, incompressible skin over the face (docs/expressions.md):
+        - it thickens where its area shrinks (volume kept: height = thickness x (1/J - 1), J the
+          warp's area ratio), and the bulge's slopes take the light like any surface: lit on the
+          side facing the light, shaded on the other;
+        - squeezed along one direction past a small strain it buckles into a fold (brow furrow,
+          nasolabial fold, crow's feet), whose floor the light does not reach: darker with the
+          compression (1 - the smaller principal stretch) past the onset."""
+        g = fwd / self.step  # displacement in grid cells per grid cell
+        dudy, dudx = np.gradient(g[..., 0])
+        dvdy, dvdx = np.gradient(g[..., 1])
+        a, b, c, d = 1.0 + dudx, dudy, dvdx, 1.0 + dvdy  # deformation gradient F
+        det = a * d - b * c
+        e = a * a + b * b + c * c + d * d
+        s_max = np.sqrt((e + np.sqrt(np.maximum(e * e - 4.0 * det * det, 0.0))) / 2.0)
+        squeeze = np.maximum(1.0 - det / s_max, 0.0) * self._skin_grid  # 1 - smaller stretch
+        sig = FOLD_BLUR_MM * self.px_per_mm / self.step
+        squeeze = cv2.GaussianBlur(squeeze.astype(np.float32), (0, 0), sig)
+        fold = -FOLD_DARKEN * np.clip((squeeze - FOLD_ONSET) / FOLD_FULL, 0.0, 1.0) ** 1.5
+        # The bulge: height in px, its slope per grid cell, lit by the camera's light.
+        thick = SKIN_THICKNESS_MM * self.px_per_mm
+        h = thick * (1.0 / np.maximum(det, 0.3) - 1.0) * self._skin_grid
+        h = cv2.GaussianBlur(h.astype(np.float32), (0, 0), sig)
+        hy, hx = np.gradient(h / self.step)
+        lx, ly, lz = self._light
+        bulge = (lz - lx * hx - ly * hy) / np.sqrt(1.0 + hx * hx + hy * hy) / lz - 1.0
+        return (self.folds * (fold + np.clip(bulge, -0.3, 0.3))).astype(np.float32)
 
     def _lambert(self, xyz: np.ndarray) -> np.ndarray:
         a, b, c = (xyz[self._faces[:, k]] for k in range(3))
@@ -289,17 +354,26 @@ class TwinCamera:
         out = cv2.remap(self.skin, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         pos = self.landmarks_px(disp_mm, pose, fit)
         self._eyes(out, pos, map_x, map_y, pose)
-        if self.shading:
-            xyz = self._xyz(disp_mm)
-            if turned:  # the light falls on the turned face
-                xyz = turn(xyz, pose, self._looks().pivot)
-            ratio = self._lambert(xyz) / self._rest_lambert - 1.0
-            ratio = np.clip(ratio * self.shading, -0.25, 0.25)
-            r = (self._W @ ratio).reshape(gh, gw).astype(np.float32)
+        if self.shading or self.folds:
+            r = np.zeros((gh, gw), np.float32)  # brightness change on the rest grid
+            if self.shading:
+                xyz = self._xyz(disp_mm)
+                if turned:  # the light falls on the turned face
+                    xyz = turn(xyz, pose, self._looks().pivot)
+                ratio = self._lambert(xyz) / self._rest_lambert - 1.0
+                ratio = np.clip(ratio * self.shading, -0.25, 0.25)
+                r += (self._W @ ratio).reshape(gh, gw).astype(np.float32)
+            if self.folds:
+                # The skin's own deformation, without the head turn's parallax.
+                skin = (self._W @ (disp_mm[:, :2] * self.px_per_mm)).reshape(gh, gw, 2) \
+                    if turned else fwd
+                r += self._fold_shading(skin)
             r = cv2.remap(r, probe[..., 0], probe[..., 1], cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)
             r = cv2.resize(r, (w, h), interpolation=cv2.INTER_LINEAR)
-            out = np.clip(out * (1.0 + r[..., None]), 0, 255).astype(np.uint8)
+            r += 1.0
+            # uint8 x float32 gain, rounded and saturated (numpy's float product: ~5x slower).
+            out = cv2.multiply(out, cv2.cvtColor(r, cv2.COLOR_GRAY2BGR), dtype=cv2.CV_8U)
         self._mouth(out, pos)
         return out
 

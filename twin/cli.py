@@ -20,7 +20,7 @@ def run(args) -> int:
 
     def make(spec, zenoh, cfg: TwinConfig) -> TwinService:
         face = TwinFace(spec, cfg.identity, cfg.seed, cfg.size, cfg.shading,
-                        cfg.face_file or None, look=cfg.look)
+                        cfg.face_file or None, look=cfg.look, folds=cfg.folds)
         # The boards get a process of their own, as real boards have their own processor.
         head = VirtualHeadProcess(spec, cfg.link_dir, seed=cfg.seed,
                                   priority=cfg.board_priority)

@@ -42,6 +42,10 @@ class TwinConfig:
     face_file: str = ""
     # Strength of the shading that follows the deformed surface (0 = a pure warp).
     shading: float = 0.6
+    # Strength of the skin's folds (darker where the face model compresses the skin past a small
+    # strain: brow furrow, nasolabial fold, crow's feet) and bulges (thicker where its area
+    # shrinks, lit by the deformed slope); 0 = off. See docs/expressions.md for what it changes.
+    folds: float = 0.0
     # The gaze and neck servos turn the rendered irises and head (the face file's [look]);
     # false holds them still, as the twin did before (a face whose landmarks move only with the
     # expression motors).
@@ -69,3 +73,5 @@ class TwinConfig:
                              f"(e.g. shared/robots/morpheus-33.twin.toml) or leave it empty")
         if not 0.0 <= self.shading <= 2.0:
             raise ValueError(f"shading={self.shading}: use 0..2")
+        if not 0.0 <= self.folds <= 2.0:
+            raise ValueError(f"folds={self.folds}: use 0..2 (0 = off, 1 = as measured)")

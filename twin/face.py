@@ -27,9 +27,11 @@ class TwinFace:
 
     def __init__(self, spec: RobotSpec, identity: str = DEFAULT_IDENTITY, seed: int = 0,
                  size: int = 480, shading: float = 0.6, face_file: str | Path | None = None,
-                 look: bool = True):
+                 look: bool = True, folds: float = 0.0):
         """`face_file`: what each motor moves (default: the spec's `.twin.toml`, see
-        twin/face_data.py); `look`: the gaze and neck motors turn the eyes and the head."""
+        twin/face_data.py); `look`: the gaze and neck motors turn the eyes and the head;
+        `folds`: strength of the skin's folds and bulges where the face model compresses it
+        (TwinConfig.folds says why it is off by default)."""
         if identity not in IDENTITIES:
             raise ValueError(f"unknown twin identity {identity!r}; choose one of "
                              f"{sorted(IDENTITIES)}")
@@ -38,7 +40,7 @@ class TwinFace:
         image, rest_px = rest_face(identity, size)
         self.mm_per_px = HEAD_IPD_MM / interpupillary_px(rest_px[:, :2])
         self.model = FaceModel(spec, rest_px * self.mm_per_px, seed, face)
-        self.camera = TwinCamera(image, rest_px, self.mm_per_px, shading=shading)
+        self.camera = TwinCamera(image, rest_px, self.mm_per_px, shading=shading, folds=folds)
         self.rest_raw = np.array([m.start for m in spec.motors], np.float64)
         # The gaze and neck motors (the face file's [look]; `look=False`: they hold still).
         self.look = PoseReader(spec, face.look) if look else None
