@@ -107,27 +107,23 @@ def _perform_all(spec, args, emotions, sentences, out: Path) -> list[Utterance]:
     return done
 
 
-def video_halves(session, u: Utterance, count: int) -> tuple[list, list]:
+def video_halves(session, u: Utterance, count: int, renderer=None) -> tuple[list, list]:
     """(virtual, robot) frames at `count` instants of utterance `u`, paired as performance.mp4
-    pairs them: the rig's render of frame k and the camera frame nearest its due time."""
+    pairs them: the rig's render of frame k (by `renderer`, default performance.mp4's) and the
+    camera frame nearest its due time."""
     import cv2
 
+    from morpheus.perform.outputs import camera_frames, virtual_renderer
     from morpheus.perform.session import blendshape_matrix
-    from shared.face_render import FaceRenderer
-    from shared.virtual_face import default_rig
 
     coeffs = blendshape_matrix(session.for_utterance(u.utterance_id))
     if not len(coeffs):
         raise RuntimeError(f"utterance {u.utterance_id} ({u.emotion}) has no blendshape frames")
-    rig = default_rig()
-    renderer = FaceRenderer(rig.landmarks(np.zeros(33)), size=480)
-    cams = [x.msg for x in session.camera]
-    if not cams:
-        raise RuntimeError("no camera frames were recorded: the twin camera did not run")
-    stamps = np.array([c.stamp_ns for c in cams])
+    renderer = renderer or virtual_renderer(480)
+    cams, stamps = camera_frames(session)
     virtual, robot = [], []
     for k in scored_instants(len(coeffs), count):
-        virtual.append(renderer.render(rig.landmarks(coeffs[k])))
+        virtual.append(renderer.render(coeffs[k]))
         cam = cams[int(np.argmin(np.abs(stamps - (u.t0_ns + int(k / FPS * 1e9)))))]
         robot.append(cv2.resize(cam.image(), (480, 480)))
     return virtual, robot
@@ -184,7 +180,10 @@ def run(args) -> int:
     if not played:
         raise RuntimeError("the head played none of the utterances: nothing to score")
     session = load_session(out / "session.mcap", spec.robot_id)
-    halves = [(u, *video_halves(session, u, args.frames)) for u in played]
+    from morpheus.perform.outputs import virtual_renderer
+
+    renderer = virtual_renderer(480)  # built once: it loads the photo and its warp
+    halves = [(u, *video_halves(session, u, args.frames, renderer)) for u in played]
     frames = [f for _, v, r in halves for f in (*v, *r)]
     readings = iter(read_expressions(frames))
     labels = {"virtual": {e: [] for e in emotions}, "robot": {e: [] for e in emotions}}

@@ -70,27 +70,39 @@ def achieved_errors(coeffs: np.ndarray, track_px: np.ndarray, rest_px: np.ndarra
             "asked_motion_mm": {k: round(v, 3) for k, v in asked.items()}}
 
 
+def virtual_renderer(size: int = 480):
+    """What draws the virtual half of performance.mp4 (and what `morpheus eval expressions`
+    scores): `render(coeffs, label)`, the rig's target on the photograph of its neutral
+    (morpheus/perform/virtual_render.py)."""
+    from morpheus.perform.virtual_render import PhotoVirtualFace
+
+    return PhotoVirtualFace(size)
+
+
+def camera_frames(s: Session) -> tuple[list, np.ndarray]:
+    """The recorded camera frames and their stamps (ns), for the robot half of the video."""
+    cams = [x.msg for x in s.camera]
+    if not cams:
+        raise ValueError("no camera frames were recorded: the twin camera (or camera) did not run")
+    return cams, np.array([c.stamp_ns for c in cams])
+
+
 def render_video(path: Path, s: Session, coeffs: np.ndarray, t0_ns: int, wav: Path,
                  label: str) -> Path:
     import cv2
 
     from morpheus.perform.video import write_mp4
-    from shared.face_render import FaceRenderer, draw_landmarks
-    from shared.virtual_face import default_rig
+    from shared.face_render import draw_landmarks
 
-    rig = default_rig()
-    renderer = FaceRenderer(rig.landmarks(np.zeros(33)), size=480)
-    cams = [x.msg for x in s.camera]
-    if not cams:
-        raise ValueError("no camera frames were recorded: the twin camera (or camera) did not run")
-    cam_stamps = np.array([c.stamp_ns for c in cams])
+    renderer = virtual_renderer(480)
+    cams, cam_stamps = camera_frames(s)
     lm_by_frame = s.landmarks_by_frame_stamp()
     n_audio = wav_frames(wav)
 
     def frames():
         for k in range(max(len(coeffs), n_audio)):
             c = coeffs[min(k, len(coeffs) - 1)] if len(coeffs) else np.zeros(33)
-            left = renderer.render(rig.landmarks(c), f"virtual  {label}  {k / FPS:5.2f}s")
+            left = renderer.render(c, f"virtual  {label}  {k / FPS:5.2f}s")
             cam = cams[_nearest(cam_stamps, t0_ns + int(k / FPS * 1e9))]
             img = cv2.resize(cam.image(), (480, 480))
             lm = lm_by_frame.get(cam.stamp_ns)
