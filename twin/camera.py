@@ -46,11 +46,13 @@ EYE_RINGS = (RIGHT_EYE_UPPER + RIGHT_EYE_LOWER[-2:0:-1], LEFT_EYE_UPPER + LEFT_E
 # Skin folds (TwinCamera(folds=...), _fold_shading): the compression (1 - the smaller principal
 # stretch) at which the skin starts to buckle, the further compression that makes a full fold,
 # how much darker a full fold's floor is, the scale the strain is smoothed over (the skin's
-# bending length: it does not fold sharper than this), and the soft tissue's thickness.
+# bending length: it does not fold sharper than this), the width within which one fold forms at
+# the squeeze's crest, and the soft tissue's thickness.
 FOLD_ONSET = 0.04
-FOLD_FULL = 0.25
-FOLD_DARKEN = 0.45
+FOLD_FULL = 0.35
+FOLD_DARKEN = 0.35
 FOLD_BLUR_MM = 1.5
+FOLD_WIDTH_MM = 6.0  # the squeeze's crest over this width is where the skin folds
 SKIN_THICKNESS_MM = 4.0
 
 
@@ -153,6 +155,8 @@ class TwinCamera:
             pts = (self.rest_px[list(ring), :2] - (grid_step - 1) / 2) / grid_step
             cv2.fillPoly(holes, [np.round(pts * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
         self._skin_grid = 1.0 - cv2.dilate(holes, np.ones((3, 3), np.uint8)).astype(np.float32)
+        side = 2 * int(round(FOLD_WIDTH_MM / 2 * self.px_per_mm / grid_step)) + 1  # grid cells
+        self._fold_width = np.ones((side, side), np.uint8)
 
     def _interpolation(self, moving: np.ndarray) -> tuple[Delaunay, sparse.csr_matrix]:
         """Triangulation of `moving` points (N, 2) and the image border, and the sparse (grid x N)
@@ -246,7 +250,10 @@ class TwinCamera:
         squeeze = np.maximum(1.0 - det / s_max, 0.0) * self._skin_grid  # 1 - smaller stretch
         sig = FOLD_BLUR_MM * self.px_per_mm / self.step
         squeeze = cv2.GaussianBlur(squeeze.astype(np.float32), (0, 0), sig)
-        fold = -FOLD_DARKEN * np.clip((squeeze - FOLD_ONSET) / FOLD_FULL, 0.0, 1.0) ** 1.5
+        # A fold is a line, not a patch: the skin buckles where it is squeezed most, so the
+        # darkening is kept to the squeeze's crest (its share of the most within a fold's width).
+        crest = squeeze / (cv2.dilate(squeeze, self._fold_width) + 1e-6)
+        fold = -FOLD_DARKEN * np.clip((squeeze - FOLD_ONSET) / FOLD_FULL, 0.0, 1.0) * crest ** 4
         # The bulge: height in px, its slope per grid cell, lit by the camera's light.
         thick = SKIN_THICKNESS_MM * self.px_per_mm
         h = thick * (1.0 / np.maximum(det, 0.3) - 1.0) * self._skin_grid
@@ -254,7 +261,7 @@ class TwinCamera:
         hy, hx = np.gradient(h / self.step)
         lx, ly, lz = self._light
         bulge = (lz - lx * hx - ly * hy) / np.sqrt(1.0 + hx * hx + hy * hy) / lz - 1.0
-        return (self.folds * (fold + np.clip(bulge, -0.3, 0.3))).astype(np.float32)
+        return (self.folds * (fold + np.clip(bulge, -0.15, 0.15))).astype(np.float32)
 
     def _lambert(self, xyz: np.ndarray) -> np.ndarray:
         a, b, c = (xyz[self._faces[:, k]] for k in range(3))

@@ -46,6 +46,9 @@ def add_arguments(p) -> None:
                    help="the twin's face (`[twin] identity`); default: its neutral identity "
                         "(twin.face.NEUTRAL_IDENTITY, hopper), the control's rest face reading "
                         "neutral; the twin's default (astronaut) smiles at rest")
+    p.add_argument("--twin-folds", type=float, default=None,
+                   help="the twin's skin folds (`[twin] folds`, 0..2; default: the twin's own, "
+                        "off): 1 shows folds where the face model compresses the skin")
 
 
 # -- scoring (pure: readings in, figures out) -----------------------------------------------------
@@ -93,7 +96,10 @@ def _perform_all(spec, args, emotions, sentences, out: Path) -> list[Utterance]:
     from services.audio2bs.say_cli import synthesize_utterance
     from shared.speech import SAMPLE_RATE
 
-    stage_args = {} if args.connect else {"twin": ["--set", f"identity={args.twin_identity}"]}
+    twin = ["--set", f"identity={args.twin_identity}"]
+    if args.twin_folds is not None:
+        twin += ["--set", f"folds={args.twin_folds}"]
+    stage_args = {} if args.connect else {"twin": twin}
     done = []
     with Performer(spec, args.robot, out, connect=args.connect, stage_args=stage_args,
                    echo=lambda line: None, zenoh_config=args.zenoh_config) as pf:
@@ -205,6 +211,7 @@ def run(args) -> int:
                "confusion": robot_fig["confusion"],
                "virtual_confusion": virtual_fig["confusion"],
                "face": "a head" if args.connect else f"twin {args.twin_identity}",
+               "twin_folds": None if args.connect else args.twin_folds,
                "utterances": len(performed), "utterances_played": len(played),
                "frames_per_half": args.frames, "labels": list(LABELS)}
     seconds = {"perform": round(t_performed - t_start, 1),

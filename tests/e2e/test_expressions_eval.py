@@ -55,30 +55,33 @@ def test_classifier_reads_the_smiling_astronaut_happy_hopper_neutral_and_no_face
 
 @pytest.mark.slow
 def test_eval_expressions_command_scores_every_frame_of_both_halves_through_the_services(tmp_path):
-    """The command end to end, through the real services on the twin's neutral identity: one
-    sentence, the control and happy, 5 frames a half (~35 s). It asserts what the command must
-    do (play both, find the face in every robot frame, read every frame with the classifier's
-    labels, write the report and picture), not what the face achieves: those are the figures it
+    """The command end to end, through the real services on the twin's neutral identity (with
+    its skin folds on, `--twin-folds 1`): one sentence, the control and happy, 5 frames a half
+    (~35 s). It asserts what the command must do (play both, find the face in every robot and
+    every virtual frame, read every frame with the classifier's labels, write the report and
+    picture), not what the face achieves: those are the figures it
     measures, and they are short of the aims (a fresh-clone run read the twin's happy as disgust
     in 5 of 5 frames while the neutral control read neutral 3 of 5; the dev run had happy happy)."""
     reason = missing_reason()
     if reason:
         pytest.skip(reason)
     res = subprocess.run([sys.executable, "-m", "morpheus", "eval", "expressions", "--emotions",
-                          "happy,neutral", "--sentences", "1", "--frames", "5", "--out",
-                          str(tmp_path)], capture_output=True, text=True, timeout=300)
+                          "happy,neutral", "--sentences", "1", "--frames", "5",
+                          "--twin-folds", "1", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     last = json.loads(res.stdout.strip().splitlines()[-1])
     assert set(last) >= {"robot_accuracy", "virtual_accuracy", "neutral_read_as", "confusion"}
     report = json.loads((tmp_path / "report.json").read_text())
     figures = report["figures"]
     assert figures["utterances_played"] == 2 and figures["face"] == "twin hopper"
+    assert figures["twin_folds"] == 1.0
     labels = set(figures["labels"])
     assert [r["emotion"] for r in report["runs"]] == ["happy", "neutral"]
     for run in report["runs"]:
         assert len(run["robot"]) == len(run["virtual"]) == 5
         assert set(run["robot"]) <= labels, run  # the twin's face is found in every frame
-        assert set(run["virtual"]) <= labels | {"no_face"}
+        assert set(run["virtual"]) <= labels  # and a face in every virtual frame (the photo)
     assert last["neutral_read_as"]["label"] in labels
     assert 0 <= last["robot_accuracy"]["mean"] <= 1
     assert (tmp_path / "expressions.png").stat().st_size > 0

@@ -79,3 +79,12 @@ def test_moving_the_whole_face_rigidly_makes_no_folds_on_it(face):
     x0, x1 = int(lo[0, 0]) + 40, int(hi[0, 0]) - 40
     y0, y1 = int(lo[1, 1]) + 40, int(hi[1, 1]) - 40
     assert np.percentile(diff[y0:y1, x0:x1], 99) <= 1.0
+
+
+def test_the_folds_setting_is_off_by_default_checked_and_reaches_the_camera():
+    from twin.config import TwinConfig
+
+    assert TwinConfig().folds == 0.0  # the shipped self-model was trained on renders without
+    with pytest.raises(ValueError, match="folds"):
+        TwinConfig(folds=3.0)
+    assert TwinFace(SPEC, "astronaut", seed=0, folds=TwinConfig(folds=1.0).folds).camera.folds == 1.0
