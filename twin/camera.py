@@ -54,6 +54,8 @@ FOLD_DARKEN = 0.35
 FOLD_BLUR_MM = 1.5
 FOLD_WIDTH_MM = 6.0  # the squeeze's crest over this width is where the skin folds
 SKIN_THICKNESS_MM = 4.0
+# How far past its rest opening a lid may open over a still eyeball (TwinCamera(rigid_eyes=True)).
+EYEBALL_MARGIN_MM = 4.0
 
 
 @dataclass(frozen=True)
@@ -103,12 +105,16 @@ class TwinCamera:
 
     def __init__(self, image: np.ndarray, rest_px: np.ndarray, mm_per_px: float,
                  grid_step: int = 4, light: tuple[float, float, float] = (-0.35, -0.5, 1.0),
-                 shading: float = 1.0, folds: float = 0.0, hold: float = 0.0):
+                 shading: float = 1.0, folds: float = 0.0, hold: float = 0.0,
+                 rigid_eyes: bool = False):
         """`shading`: strength of the Lambert shading of the deformed mesh; `folds`: of the skin's
         folds and bulges where it is compressed (_fold_shading); `hold`: when > 1, a ring of
         fixed points at that multiple of the face outline's size (about its centre) holds the
         warp in place, so the face's motion stays on the face and a little around it (hair,
-        neck and clothes do not follow the chin); 0: only the image border holds it."""
+        neck and clothes do not follow the chin); 0: only the image border holds it;
+        `rigid_eyes`: the eyeballs stay still while the lids and the skin around them move, so a
+        lid raised past its rest shows more sclera instead of a stretched eye (_eyeball_layer;
+        with the head turned, the eyes follow the warp as without it)."""
         if rest_px.shape != (NUM_LANDMARKS, 3):
             raise ValueError(f"rest_px must be (468, 3) (x, y, z in pixels), got {rest_px.shape}")
         h, w = image.shape[:2]
@@ -147,6 +153,7 @@ class TwinCamera:
         self.skin = cv2.inpaint(self.image, cv2.dilate(openings, np.ones((3, 3), np.uint8)), 5,
                                 cv2.INPAINT_TELEA)
         self._look: _LookLayers | None = None  # built by prepare_look for a head that looks
+        self._eyeball = self._eyeball_layer() if rigid_eyes else None
         # Where the rest grid is skin: not the eye openings or the mouth between the inner lips
         # (a closing lid or mouth squeezes the opening, not skin: it does not fold).
         holes = np.zeros(self._gshape, np.uint8)
@@ -228,6 +235,34 @@ class TwinCamera:
         """Mesh in pixels with z towards the camera (MediaPipe's z grows away from it)."""
         xyz = self.rest_px * np.array([1.0, 1.0, -1.0])
         return xyz + disp_mm * self.px_per_mm
+
+    def _eyeball_layer(self) -> np.ndarray:
+        """The eyes as still balls behind the lids: the photo inside each rest opening and,
+        beyond it as far as a lid may open (EYEBALL_MARGIN_MM), what the lids hid at rest: the
+        sclera's colour, the iris's where the iris's disc reaches."""
+        out = self.image.copy()
+        gray = cv2.cvtColor(self.image, cv2.COLOR_BGR2GRAY)
+        radius = IRIS_MM * self.px_per_mm
+        reach = max(1, int(round(EYEBALL_MARGIN_MM * self.px_per_mm)))
+        grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1))
+        for ring in EYE_RINGS:
+            opening = self.rest_px[list(ring), :2]
+            inside = np.zeros(gray.shape, np.uint8)
+            cv2.fillPoly(inside, [np.round(opening).astype(np.int32)], 255)
+            disc = np.zeros(gray.shape, np.uint8)
+            centre = find_iris(gray, opening, radius)
+            cv2.circle(disc, tuple(int(v) for v in np.round(centre)), int(round(radius)), 255, -1)
+            white = self.image[(inside > 0) & (disc == 0)]
+            if not len(white):
+                continue
+            bright = white.sum(1) >= np.percentile(white.sum(1), 60)
+            sclera = np.median(white[bright], 0)
+            seen_iris = self.image[(inside > 0) & (disc > 0)]
+            iris = np.median(seen_iris, 0) if len(seen_iris) else sclera
+            hidden = (cv2.dilate(inside, grow) > 0) & (inside == 0)
+            out[hidden & (disc > 0)] = iris.astype(np.uint8)
+            out[hidden & (disc == 0)] = sclera.astype(np.uint8)
+        return out
 
     def _fold_shading(self, fwd: np.ndarray) -> np.ndarray:
         """Brightness change (gh, gw), on the rest grid, from how the skin is strained by the
@@ -401,6 +436,8 @@ class TwinCamera:
             mx, my = map_x[y0:y1, x0:x1], map_y[y0:y1, x0:x1]
             if pose is not None and pose.eyes_moved:
                 eye = self._turned_eye(k, mx, my, pose)
+            elif self._eyeball is not None and (pose is None or not pose.head_moved):
+                eye = self._eyeball[y0:y1, x0:x1]  # the ball stays; the lids move over it
             else:
                 eye = cv2.remap(self.image, mx, my, cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REFLECT)

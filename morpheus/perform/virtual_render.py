@@ -30,7 +30,10 @@ class PhotoVirtualFace:
     on the photograph of the rig's neutral."""
 
     def __init__(self, size: int = 480, shading: float = 1.0, folds: float = 1.0,
-                 hold: float = HOLD):
+                 hold: float = HOLD, rigid_eyes: bool = False):
+        """`rigid_eyes`: still eyeballs under the moving lids (TwinCamera); off, the eye follows
+        the warp as on the twin: on one recording the classifier read the virtual half 0.27 with
+        them against 0.34 without (docs/expressions.md)."""
         from services.inverse.retarget import similarity
         from shared.face_regions import interpupillary_px
         from shared.virtual_face import default_rig
@@ -44,7 +47,7 @@ class PhotoVirtualFace:
         self._xy = scale * rot  # (2, 2): rig mm -> the photo's mm, in the image plane
         self._z = -scale  # the rig's z grows away from the camera, the twin's towards it
         self.camera = TwinCamera(image, rest_px, mm_per_px, shading=shading, folds=folds,
-                                 hold=hold)
+                                 hold=hold, rigid_eyes=rigid_eyes)
         self.size = size
 
     def displacement_mm(self, coeffs: np.ndarray) -> np.ndarray:

@@ -71,6 +71,31 @@ def test_mediapipe_sees_the_rig_motion_on_the_virtual_face(face):
     assert brows[inner_brows, 1].mean() < 0.2 * asked_brow[inner_brows, 1].mean() < 0
 
 
+def test_with_rigid_eyes_a_widened_eye_opens_its_lids_over_a_still_eyeball():
+    import cv2
+
+    from morpheus.perform.virtual_render import PhotoVirtualFace
+    from twin.camera import EYE_RINGS
+    from twin.head_pose import IRIS_MM, find_iris
+
+    face = PhotoVirtualFace(rigid_eyes=True)
+    at_rest = face.render(coeffs()).astype(int)
+    assert np.abs(at_rest - face.camera.image.astype(int)).mean() < 1.0  # the photo
+
+    wide = coeffs(eyeWideLeft=1.0, eyeWideRight=1.0)
+    lids = face.landmarks_px(wide) - face.landmarks_px(coeffs())
+    assert lids[[159, 386], 1].max() < -3  # px: both upper lids go up
+    rest, opened = face.render(coeffs()).astype(float), face.render(wide).astype(float)
+    cam = face.camera
+    gray = cv2.cvtColor(cam.image, cv2.COLOR_BGR2GRAY)
+    for ring in EYE_RINGS:
+        x, y = np.round(find_iris(gray, cam.rest_px[list(ring), :2],
+                                  IRIS_MM * cam.px_per_mm)).astype(int)
+        # The iris stays where it was (a warp that carried the eye with the lids moved it: 5.6
+        # and 8.1 grey levels here); only the shading of the moved lids reaches it.
+        assert np.abs(opened[y - 2:y + 3, x - 2:x + 3] - rest[y - 2:y + 3, x - 2:x + 3]).mean() < 3
+
+
 def test_the_virtual_face_renders_in_well_under_a_video_frame(face):
     c = coeffs(jawOpen=0.4, mouthSmileLeft=0.7, mouthSmileRight=0.7, browDownLeft=0.5)
     face.render(c)
