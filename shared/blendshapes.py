@@ -63,3 +63,10 @@ def to_arkit(frames33: np.ndarray) -> np.ndarray:
     out = np.zeros(frames33.shape[:-1] + (len(ARKIT_52),), dtype=frames33.dtype)
     out[..., FROM_ARKIT] = frames33
     return out
+
+
+def lip_closure(frames):
+    """(...,) how closed the lips are: mouthClose + the mean of the two mouthPress coefficients
+    (the /p b m/ viseme's shapes). Indexing only, so numpy arrays and torch tensors both work."""
+    return frames[..., INDEX["mouthClose"]] + 0.5 * (frames[..., INDEX["mouthPressLeft"]]
+                                                     + frames[..., INDEX["mouthPressRight"]])

@@ -37,7 +37,7 @@ import numpy as np
 
 from services.audio2bs import features
 from services.audio2bs.espeak import Phoneme
-from shared.blendshapes import INDEX, NUM_BLENDSHAPES
+from shared.blendshapes import INDEX, NUM_BLENDSHAPES, lip_closure
 from shared.emotions import EMOTIONS
 from shared.face_regions import EYES_AND_FOREHEAD, LIPS
 from shared.speech import FPS, SAMPLE_RATE
@@ -131,12 +131,6 @@ def jaw_peak_ratio(preds: list[np.ndarray], gts: list[np.ndarray], q: float = 95
     return peak_ratio([x[:, JAW] for x in preds], [x[:, JAW] for x in gts], q)
 
 
-def closure(frames: np.ndarray) -> np.ndarray:
-    """(K,) lip closure: mouthClose + the mean of the two mouthPress coefficients."""
-    return frames[:, INDEX["mouthClose"]] + 0.5 * (frames[:, INDEX["mouthPressLeft"]]
-                                                    + frames[:, INDEX["mouthPressRight"]])
-
-
 def _phoneme_frames(p: Phoneme, n_frames: int) -> np.ndarray:
     """Frames whose time lies in the phoneme (the nearest one for a phoneme under a frame)."""
     a, b = int(np.ceil(p.start_s * FPS)), int(np.floor(p.end_s * FPS))
@@ -148,7 +142,7 @@ def _phoneme_frames(p: Phoneme, n_frames: int) -> np.ndarray:
 def bilabial_closures(pred: np.ndarray, gt: np.ndarray,
                       phonemes: tuple[Phoneme, ...]) -> list[tuple[float, float]]:
     """(model's, truth's) largest closure over each /p b m/ phoneme of one clip."""
-    cp, cg = closure(pred), closure(gt)
+    cp, cg = lip_closure(pred), lip_closure(gt)
     out = []
     for p in phonemes:
         if p.name.lstrip("',%=") in BILABIALS:

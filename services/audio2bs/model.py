@@ -36,7 +36,7 @@ from torch import nn
 from torch.nn.functional import cross_entropy, gelu, pad, scaled_dot_product_attention
 
 from services.audio2bs.features import FEAT_DIM
-from shared.blendshapes import NUM_BLENDSHAPES
+from shared.blendshapes import NUM_BLENDSHAPES, lip_closure
 from shared.checkpoints import load_checkpoint as load_checked_checkpoint
 from shared.emotions import EMOTIONS
 from shared.provenance import git_revision
@@ -505,6 +505,23 @@ class LossWeights:
     # 400 steps (held-out LVE mm / jawOpen 95th-percentile ratio): 0 -> 2.250 / 0.66,
     # 0.002 -> 2.125 / 0.73, 0.015 -> 1.898 / 0.84, 0.04 -> 1.801 / 0.90, 0.1 -> 1.743 / 0.96.
     landmark: float = 0.1
+    # Lip closure (shared.blendshapes.lip_closure) where either the truth or the model closes
+    # (/p b m/ are a few frames each, nearly absent from the frame-averaged terms). Off: it
+    # costs more LVE than it buys. Measured fine-tuning the shipped model 150 steps (held-out,
+    # label control; LVE mm / bilabial_closure_rate): off 1.295 / 0.22; weighted by the truth's
+    # closure alone, weight 2: 1.356 / 0.76 and 5: 1.370 / 0.79, but the lips then stayed closed
+    # where the truth is open (closure 0.35 vs 0.00); weighted both ways (as here), weight 2:
+    # 1.348 / 0.32 and 8: 1.375 / 0.34.
+    closure: float = 0.0
+
+
+def _masked_closure(pred, target, mask):
+    """Squared closure error weighted by the larger of the truth's and the prediction's closure:
+    a missed closure and a closure where the truth has none cost alike (weighting by the truth
+    alone taught the model to keep its lips closed everywhere)."""
+    cp, cg = lip_closure(pred), lip_closure(target)
+    w = torch.maximum(cg, cp.detach()).clamp_min(0.0) * mask
+    return (w * (cp - cg) ** 2).sum() / w.sum().clamp_min(1e-3)
 
 
 def _masked_mse(pred, target, mask):
@@ -585,9 +602,14 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
         out["cross"] = torch.zeros((), device=feat.device)
     out["velocity"] = vel
     out["landmark"] = lm if use_landmarks else torch.zeros((), device=feat.device)
+    clo = _masked_closure(own, t["own"], mask)
+    if net.disentangled:
+        clo = 0.5 * (clo + _masked_closure(cross, t["other"], mask))
+    out["closure"] = clo
     out["total"] = (weights.cross * out["cross"] + weights.self * out["self"]
                     + weights.velocity * vel + weights.emotion * out["emotion"]
-                    + weights.tie * out["tie"] + weights.landmark * out["landmark"])
+                    + weights.tie * out["tie"] + weights.landmark * out["landmark"]
+                    + weights.closure * clo)
     with torch.no_grad():
         out["emotion_acc"] = (logits.argmax(-1) == emotion).float().mean()
     return out

@@ -51,6 +51,7 @@ class TrainConfig:
     lambda_emotion: float = 0.1
     lambda_tie: float = 0.1
     lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
+    lambda_closure: float = 0.0  # lip closure where the truth closes (model.LossWeights.closure)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them
@@ -78,7 +79,8 @@ class TrainConfig:
     def loss_weights(self) -> LossWeights:
         return LossWeights(cross=self.lambda_cross, self=self.lambda_self,
                            velocity=self.lambda_velocity, emotion=self.lambda_emotion,
-                           tie=self.lambda_tie, landmark=self.lambda_landmark)
+                           tie=self.lambda_tie, landmark=self.lambda_landmark,
+                           closure=self.lambda_closure)
 
 
 
