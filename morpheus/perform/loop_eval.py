@@ -212,15 +212,14 @@ def picture(path: Path, session, u: Utterance, targets_mm: np.ndarray, rest_px: 
     (green asked, red seen), at the frame where the most motion was asked."""
     import cv2
 
-    from shared.face_render import FaceRenderer, draw_landmarks
-    from shared.virtual_face import default_rig
+    from morpheus.perform.outputs import virtual_renderer
+    from shared.face_render import draw_landmarks
 
-    rig = default_rig()
     asked = motion_trace(targets_mm, rest_px * mm_per_px)
     k = int(np.argmax(asked))
     coeffs = _coeffs_at(session, u, k)
-    renderer = FaceRenderer(rig.landmarks(np.zeros(33)), size=480)
-    left = renderer.render(rig.landmarks(coeffs), f"virtual target  {u.emotion}")
+    # the same virtual face as performance.mp4's left half (the target on the neutral's photo)
+    left = virtual_renderer(480).render(coeffs, f"virtual target  {u.emotion}")
     cams = [x.msg for x in session.camera]
     stamps = np.array([c.stamp_ns for c in cams])
     t = u.t0_ns + int((k / FPS + lag_s) * 1e9)

@@ -11,7 +11,13 @@ decoder is driven by.
 Chosen on the corpus's held-out voices, prosody vectors normalised by the voice's other
 utterances (7 classes): random forest (100 trees, 8 samples per leaf) 0.935, gradient boosting
 0.929, an MLP 0.857, logistic regression 0.821; without the speaker's baseline all of them stay
-at 0.53-0.56.
+at 0.53-0.56 (the first corpus). On the emotional-timing corpus (corpus-v2), judged two ways:
+leaving one training voice out at a time (4 voices, its 673 un-augmented clips) and on the test
+voices (168 clips): 100 trees / 8 per leaf 0.839 / 0.881, 300 / 4 0.849 / 0.893 (kept),
+300 / 3 0.838 / 0.887, a baseline prior of 1 utterance instead of 3 0.820 / 0.905, without the
+speech duration 0.836 / 0.869, 30 % of the features per split 0.867 / 0.845. A second forest for
+partial utterances (fitted on 0.5-3.5 s prefixes, for streams) recognised 0.5 s prefixes
+0.52 instead of 0.38 but moved the held-out stream LVE only 1.716 -> 1.695 mm; not kept.
 """
 from __future__ import annotations
 
@@ -22,14 +28,21 @@ import numpy as np
 from services.audio2bs.prosody import PROSODY_DIM, SpeakerBaseline
 from shared.emotions import EMOTIONS
 
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2 adds the posterior's calibration power (1 loads with power 1)
+# Powers tried when calibrating the forest's posterior (p ** power, renormalised).
+CALIBRATION_POWERS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 
 
 @dataclass(frozen=True)
 class RecogniserConfig:
-    trees: int = 100
-    min_leaf: int = 8  # samples per leaf: smoother posteriors, a ~1 MB forest
+    trees: int = 300
+    min_leaf: int = 4  # samples per leaf (300 x 4: a ~5 MB forest; see the module's figures)
     prior_utterances: float = 3.0  # SpeakerBaseline shrinkage towards the population
+    # Sharpen the posterior to the power that fits voices left out of the forest best (log
+    # loss). A forest's averaged leaves are under-confident, and the decoder is driven by the
+    # label embeddings weighted by the posterior, so an unsure blend softened the expression
+    # even when the right emotion was on top (see the module's figures).
+    calibrate: bool = True
     seed: int = 0
 
     def __post_init__(self):
@@ -89,11 +102,12 @@ class Forest:
 
 class EmotionRecogniser:
     def __init__(self, cfg: RecogniserConfig, prior_mean: np.ndarray, prior_std: np.ndarray,
-                 forest: Forest):
+                 forest: Forest, power: float = 1.0):
         self.cfg = cfg
         self.prior_mean = np.asarray(prior_mean, np.float32)
         self.prior_std = np.asarray(prior_std, np.float32)
         self.forest = forest
+        self.power = float(power)  # the posterior's calibration (CALIBRATION_POWERS)
 
     def new_baseline(self) -> SpeakerBaseline:
         """The baseline of a speaker not heard yet."""
@@ -101,14 +115,15 @@ class EmotionRecogniser:
 
     def probabilities(self, vec: np.ndarray, baseline: SpeakerBaseline | None = None) -> np.ndarray:
         """(7,) posterior over shared.emotions.EMOTIONS for one utterance's prosody vector."""
-        return self.forest.predict_proba((baseline or self.new_baseline()).normalise(vec))
+        return sharpen(self.forest.predict_proba((baseline or self.new_baseline()).normalise(vec)),
+                       self.power)
 
     # -- checkpoint state ------------------------------------------------------------------
     def to_state(self) -> dict:
         import torch
 
         f = self.forest
-        return {"version": STATE_VERSION, "config": asdict(self.cfg),
+        return {"version": STATE_VERSION, "config": asdict(self.cfg), "power": self.power,
                 "prior_mean": torch.from_numpy(self.prior_mean.copy()),
                 "prior_std": torch.from_numpy(self.prior_std.copy()),
                 "forest": {k: torch.from_numpy(np.ascontiguousarray(getattr(f, k)))
@@ -116,12 +131,23 @@ class EmotionRecogniser:
 
     @classmethod
     def from_state(cls, state: dict) -> "EmotionRecogniser":
-        if state.get("version") != STATE_VERSION:
+        if state.get("version") not in (1, STATE_VERSION):
             raise ValueError(f"emotion recogniser state version {state.get('version')} is not "
-                             f"{STATE_VERSION}; retrain it with `morpheus train audio2bs`")
+                             f"{STATE_VERSION}; refit it with `morpheus train audio2bs "
+                             f"--recogniser-only`")
         forest = Forest(**{k: np.asarray(v) for k, v in state["forest"].items()})
-        return cls(RecogniserConfig(**state["config"]), np.asarray(state["prior_mean"]),
-                   np.asarray(state["prior_std"]), forest)
+        config = {k: v for k, v in state["config"].items()
+                  if k in RecogniserConfig.__dataclass_fields__}
+        return cls(RecogniserConfig(**config), np.asarray(state["prior_mean"]),
+                   np.asarray(state["prior_std"]), forest, float(state.get("power", 1.0)))
+
+
+def sharpen(p: np.ndarray, power: float) -> np.ndarray:
+    """p ** power, renormalised over the last axis (power 1: unchanged)."""
+    if power == 1.0:
+        return p
+    q = np.clip(np.asarray(p, np.float64), 1e-9, None) ** power
+    return (q / q.sum(-1, keepdims=True)).astype(np.float32)
 
 
 def voice_normalised(vecs: np.ndarray, voices: np.ndarray, prior_mean: np.ndarray,
@@ -157,7 +183,36 @@ def train_recogniser(vecs: np.ndarray, labels: np.ndarray, voices: np.ndarray,
         raise ValueError(f"prosody vectors must be (N, {PROSODY_DIM}), got {vecs.shape}")
     prior_mean = vecs.mean(0)
     prior_std = vecs.std(0) + 1e-6
-    x = voice_normalised(vecs, np.asarray(voices), prior_mean, prior_std, cfg.prior_utterances)
-    rf = RandomForestClassifier(n_estimators=cfg.trees, min_samples_leaf=cfg.min_leaf,
-                                random_state=cfg.seed, n_jobs=1).fit(x, np.asarray(labels))
-    return EmotionRecogniser(cfg, prior_mean, prior_std, Forest.from_sklearn(rf))
+    voices, labels = np.asarray(voices), np.asarray(labels)
+
+    def fit(sel):
+        x = voice_normalised(vecs[sel], voices[sel], prior_mean, prior_std, cfg.prior_utterances)
+        return RandomForestClassifier(n_estimators=cfg.trees, min_samples_leaf=cfg.min_leaf,
+                                      random_state=cfg.seed, n_jobs=1).fit(x, labels[sel])
+
+    power = 1.0
+    if cfg.calibrate and len(np.unique(voices)) >= 2:
+        power = calibration_power(vecs, labels, voices, fit, prior_mean, prior_std,
+                                  cfg.prior_utterances)
+    rf = fit(np.ones(len(vecs), bool))
+    return EmotionRecogniser(cfg, prior_mean, prior_std, Forest.from_sklearn(rf), power)
+
+
+def calibration_power(vecs, labels, voices, fit, prior_mean, prior_std,
+                      prior_utterances: float) -> float:
+    """The CALIBRATION_POWERS entry with the lowest log loss on voices left out one at a time
+    (each judged against its own other utterances, as a held-out speaker is)."""
+    probs, truth = [], []
+    for v in np.unique(voices):
+        out = voices == v
+        forest = fit(~out)
+        x = voice_normalised(vecs[out], voices[out], prior_mean, prior_std, prior_utterances,
+                             leave_one_out=True)
+        p = np.zeros((out.sum(), len(EMOTIONS)))
+        p[:, forest.classes_.astype(int)] = forest.predict_proba(x)
+        probs.append(p)
+        truth.append(labels[out])
+    p, y = np.vstack(probs), np.concatenate(truth)
+    loss = [-np.log(sharpen(p, k)[np.arange(len(y)), y] + 1e-9).mean()
+            for k in CALIBRATION_POWERS]
+    return float(CALIBRATION_POWERS[int(np.argmin(loss))])

@@ -39,7 +39,8 @@ ABLATIONS = ("none", "no_dtw", "one_encoder")
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = 1200  # ~15 min at 1 thread on the shared 2-core machine
+    steps: int = 2000  # 34 min at 1 thread, three runs at once on the 2-core machine; 1200 steps
+    # (the models before) left held-out LVE at 1.389 mm against 1.289 (same recogniser)
     batch_pairs: int = 12  # pairs per step (24 clips, 48 decodes); the paper uses batch 16
     lr: float = 1e-3  # the paper's 1e-4 is for 80 GPU epochs; 1e-3 with decay fits our budget
     lr_min: float = 2e-5
@@ -51,7 +52,7 @@ class TrainConfig:
     lambda_emotion: float = 0.1
     lambda_tie: float = 0.1
     lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
-    lambda_closure: float = 0.0  # lip closure where the truth closes (model.LossWeights.closure)
+    lambda_closure: float = 0.0  # lip closure, off (model.LossWeights.closure says why)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them
@@ -131,11 +132,12 @@ def fit_recogniser(split: Split, seed: int = 0):
                             RecogniserConfig(seed=seed))
 
 
-def attach_recogniser(checkpoint: Path, split: Split, seed: int = 0) -> bool:
-    """Fit the recogniser and store it in an existing checkpoint (the network is unchanged)."""
+def attach_recogniser(checkpoint: Path, split: Split, seed: int = 0, rec=None) -> bool:
+    """Store the recogniser (`rec`, or one fitted on `split`) in an existing checkpoint (the
+    network is unchanged)."""
     import torch
 
-    rec = fit_recogniser(split, seed)
+    rec = rec if rec is not None else fit_recogniser(split, seed)
     if rec is None:
         return False
     ck = load_checkpoint(checkpoint)

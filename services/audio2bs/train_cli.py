@@ -3,6 +3,9 @@
     morpheus train audio2bs                      # corpus (if missing) + the full model -> models/
     morpheus train audio2bs --ablation all       # the full model and both ablations
     morpheus train audio2bs --resume             # continue runs/audio2bs/<name>/last.pt
+    morpheus train audio2bs --ablation all --recogniser-only
+                                                 # refit only the emotion recogniser inside the
+                                                 # shipped checkpoints (networks unchanged)
     morpheus eval audio2bs                       # held-out LVE/EVE, ablations, baseline, jaw and
                                                  # lip-closure figures, real-speech mouth (JSON)
 """
@@ -37,6 +40,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="where the final checkpoint goes (default: models/audio2bs/)")
     p.add_argument("--corpus-only", action="store_true", help="build the corpus and stop")
+    p.add_argument("--recogniser-only", action="store_true",
+                   help="refit the prosody emotion recogniser from the corpus into the existing "
+                        "checkpoints (--out, or the shipped ones of --ablation); the networks "
+                        "are not touched")
     p.add_argument("--rebuild-corpus", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -51,6 +58,9 @@ def run_train(args: argparse.Namespace) -> int:
         return 0
     tr, te = load_split(paths["train"]), load_split(paths["test"])
     ablations = ("none", "no_dtw", "one_encoder") if args.ablation == "all" else (args.ablation,)
+    if args.recogniser_only:
+        return refit_recognisers(tr, [args.out if (args.out and len(ablations) == 1)
+                                      else CHECKPOINTS[ab] for ab in ablations], args.seed)
     results = {}
     for ab in ablations:
         kw = {"ablation": ab, "seed": args.seed, "threads": args.threads}
@@ -69,6 +79,23 @@ def run_train(args: argparse.Namespace) -> int:
         results[name] = {"checkpoint": r["checkpoint"], "steps": r["step"],
                          "parameters": r["parameters"], "val": last.get("val", {})}
     print(json.dumps(results))
+    return 0
+
+
+def refit_recognisers(train_split, checkpoints: list[Path], seed: int) -> int:
+    """`--recogniser-only`: the recogniser refitted into each existing checkpoint."""
+    from services.audio2bs.train import attach_recogniser, fit_recogniser
+
+    missing = [str(c) for c in checkpoints if not Path(c).exists()]
+    if missing:
+        raise SystemExit(f"no checkpoint at {', '.join(missing)}: train it first "
+                         f"(morpheus train audio2bs without --recogniser-only)")
+    rec = fit_recogniser(train_split, seed)  # the corpus's, the same for every checkpoint
+    if rec is None:
+        raise SystemExit("the corpus has no prosody vectors to fit a recogniser on: rebuild it "
+                         "with --rebuild-corpus")
+    done = {str(c): attach_recogniser(Path(c), train_split, seed, rec) for c in checkpoints}
+    print(json.dumps({"recogniser_refitted": done, "posterior_power": rec.power}))
     return 0
 
 

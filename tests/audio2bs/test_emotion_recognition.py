@@ -1,6 +1,7 @@
 """Emotion recognised from prosody relative to the speaker: the features, the baseline, the
 forest shipped as arrays, and the runtime's use of it."""
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from services.audio2bs.recognise import (
     EmotionRecogniser,
     Forest,
     RecogniserConfig,
+    sharpen,
     train_recogniser,
     voice_normalised,
 )
@@ -101,8 +103,35 @@ def test_the_recogniser_round_trips_through_a_weights_only_checkpoint():
     buf.seek(0)
     back = EmotionRecogniser.from_state(torch.load(buf, weights_only=True)["emotion_recogniser"])
     assert np.array_equal(back.probabilities(vecs[0]), rec.probabilities(vecs[0]))
-    with pytest.raises(ValueError, match="retrain"):
+    assert back.power == rec.power
+    with pytest.raises(ValueError, match="refit"):
         EmotionRecogniser.from_state({**rec.to_state(), "version": 99})
+    old = {k: v for k, v in rec.to_state().items() if k != "power"}  # before calibration
+    assert EmotionRecogniser.from_state({**old, "version": 1}).power == 1.0
+
+
+def test_sharpening_keeps_the_winner_and_sums_to_one():
+    p = np.array([0.1, 0.5, 0.2, 0.05, 0.05, 0.05, 0.05], np.float32)
+    assert sharpen(p, 1.0) is p
+    q = sharpen(p, 4.0)
+    assert q.argmax() == 1 and q[1] > 0.95 and abs(q.sum() - 1) < 1e-6
+
+
+def test_calibration_sharpens_an_unsure_forest_and_lowers_the_loss_on_new_voices():
+    vecs, labels, voices = _voices(6, 8, seed=0)
+    cfg = RecogniserConfig(trees=40, min_leaf=12)  # big leaves: smoothed, unsure posteriors
+    rec = train_recogniser(vecs, labels, voices, cfg)
+    raw = train_recogniser(vecs, labels, voices, replace(cfg, calibrate=False))
+    assert rec.power > 1 and raw.power == 1
+    test, test_labels, test_voices = _voices(2, 6, seed=1)  # voices never trained on
+    judged = voice_normalised(test, test_voices, rec.prior_mean, rec.prior_std,
+                              rec.cfg.prior_utterances, leave_one_out=True)
+
+    def log_loss(r):
+        return -np.mean([np.log(sharpen(r.forest.predict_proba(x), r.power)[y] + 1e-9)
+                         for x, y in zip(judged, test_labels)])
+
+    assert log_loss(rec) < log_loss(raw)
 
 
 def test_auto_emotion_uses_the_recogniser_and_the_speaker_remembers_what_it_heard(model):

@@ -84,3 +84,29 @@ def test_a_registered_second_model_trains_through_the_same_loop(tiny_corpus, tmp
         assert isinstance(Audio2BS.load(tmp_path / "s.pt").net, SmoothingModel)
     finally:
         del audio2bs_model.ARCHITECTURES[SmoothingModel.architecture]
+
+
+def test_refitting_the_recogniser_keeps_the_network_and_restores_recognition(tiny_corpus, tmp_path,
+                                                                              capsys):
+    from services.audio2bs.runtime import Audio2BS
+    from services.audio2bs.train_cli import refit_recognisers
+
+    tr, te = tiny_corpus
+    path = tmp_path / "m.pt"
+    train(tr, te, _cfg(steps=4, eval_every=4), tmp_path / "run", progress=False, out=path)
+    ck = load_checkpoint(path)
+    weights = ck["state_dict"]
+    del ck["emotion_recogniser"]  # a checkpoint from before the recogniser
+    torch.save(ck, path)
+    assert Audio2BS.load(path).recogniser is None
+    assert refit_recognisers(tr, [path], seed=0) == 0
+    assert '"recogniser_refitted"' in capsys.readouterr().out
+    after = load_checkpoint(path)
+    for k in weights:
+        assert torch.equal(after["state_dict"][k], weights[k])
+    m = Audio2BS.load(path)
+    assert m.recogniser is not None
+    r = m.utterance(te.pcm_of(0), 16000, emotion="auto")
+    assert r.probabilities.shape == (7,) and abs(float(r.probabilities.sum()) - 1) < 1e-5
+    with pytest.raises(SystemExit, match="train it first"):
+        refit_recognisers(tr, [tmp_path / "absent.pt"], seed=0)
