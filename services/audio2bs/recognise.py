@@ -185,10 +185,13 @@ def train_recogniser(vecs: np.ndarray, labels: np.ndarray, voices: np.ndarray,
     prior_std = vecs.std(0) + 1e-6
     voices, labels = np.asarray(voices), np.asarray(labels)
 
+    # each voice is judged against its own utterances only, so one normalisation serves the
+    # final fit and every left-out-voice fold
+    x = voice_normalised(vecs, voices, prior_mean, prior_std, cfg.prior_utterances)
+
     def fit(sel):
-        x = voice_normalised(vecs[sel], voices[sel], prior_mean, prior_std, cfg.prior_utterances)
         return RandomForestClassifier(n_estimators=cfg.trees, min_samples_leaf=cfg.min_leaf,
-                                      random_state=cfg.seed, n_jobs=1).fit(x, labels[sel])
+                                      random_state=cfg.seed, n_jobs=1).fit(x[sel], labels[sel])
 
     power = 1.0
     if cfg.calibrate and len(np.unique(voices)) >= 2:
