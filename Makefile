@@ -11,6 +11,7 @@ $(STAMP): pyproject.toml tools/setup-system.sh $(wildcard tools/js/package-lock.
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -e '.[dev]'
 	bash tools/setup-system.sh
+	$(PY) -m services.audio2bs.jit_cache
 	touch $(STAMP)
 
 install: $(STAMP)

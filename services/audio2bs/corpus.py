@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.audio2bs import features
+from services.audio2bs import features, jit_cache
 from services.audio2bs.augment import AugmentConfig, augment
 from services.audio2bs.corpus_real import REAL_VOICE, real_training_part
 from services.audio2bs.espeak import Phoneme, Prosody, WordTiming, synthesize
@@ -428,6 +428,7 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
         rendered: list[dict] = []
         bar = tqdm(total=len(items), desc=f"corpus {split}", disable=not progress, unit="utt")
         if cfg.workers > 1 and len(chunks) > 1:
+            jit_cache.warm()  # compiled here once: workers compiling together corrupt the cache
             with mp.get_context("spawn").Pool(cfg.workers) as pool:
                 for res in pool.imap(_render_many,
                                      [(c, keep, cfg.augmentation) for c in chunks]):
