@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -414,6 +416,21 @@ def pack(items: list[Item], rendered: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
+def parallel_map(fn, args: list, workers: int):
+    """fn over args in `workers` spawned processes, results in order. A worker that dies (a
+    crash in a native library) raises RuntimeError: an executor, not mp.Pool, because a Pool
+    silently respawns a dead worker and waits for its lost task forever."""
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        try:
+            yield from pool.map(fn, args)
+        except BrokenProcessPool as e:
+            raise RuntimeError(
+                "a corpus worker process died (a crash in espeak-ng, librosa or numba); build "
+                "with CorpusConfig(workers=1) to see where, and if it is in librosa.yin delete "
+                "the *.nbi/*.nbc files under site-packages/librosa and run "
+                "`python -m services.audio2bs.jit_cache`") from e
+
+
 def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
                  progress: bool = True) -> dict[str, Path]:
     """Render both splits into out_dir/{train,test}.npz (+ corpus.json); returns the paths."""
@@ -429,11 +446,10 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
         bar = tqdm(total=len(items), desc=f"corpus {split}", disable=not progress, unit="utt")
         if cfg.workers > 1 and len(chunks) > 1:
             jit_cache.warm()  # compiled here once: workers compiling together corrupt the cache
-            with mp.get_context("spawn").Pool(cfg.workers) as pool:
-                for res in pool.imap(_render_many,
-                                     [(c, keep, cfg.augmentation) for c in chunks]):
-                    rendered.extend(res)
-                    bar.update(len(res))
+            for res in parallel_map(_render_many, [(c, keep, cfg.augmentation) for c in chunks],
+                                    cfg.workers):
+                rendered.extend(res)
+                bar.update(len(res))
         else:
             for c in chunks:
                 rendered.extend(_render_many((c, keep, cfg.augmentation)))
