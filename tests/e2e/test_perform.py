@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -14,13 +15,34 @@ from morpheus.perform.session import load_session
 from morpheus.perform.video import probe
 from services.audio2bs.say_cli import synthesize_utterance
 from shared.face_regions import REPORT_REGIONS
+from shared.messages import ServoState
 from shared.robot_spec import load_spec
 
 pytestmark = pytest.mark.slow
 SPEC = load_spec()
 SENTENCE = "Kids are sitting by the door, waiting for the rain to stop."
 EMOTIONS = ("happy", "angry", "fear", "disgust")
+WARM_UP = "Look at the sky."  # played before the measured performances (see the fixture)
 UPPER = list(REPORT_REGIONS["brows"]) + list(REPORT_REGIONS["eyes"])
+
+
+def wait_until_the_face_is_sent_home(performer, timeout_s: float = 10.0) -> None:
+    """Until actuation sends every expression motor its start position (the watchdog's ease
+    home after the last utterance is over), so the second before the next one is at rest."""
+    home = {m.id: float(m.start) for m in SPEC.expression_motors}
+    done = threading.Event()
+
+    def on(sample):
+        st = ServoState.decode(sample.payload.to_bytes())
+        sent = dict(zip(st.motor_ids.tolist(), st.raw.tolist()))
+        if all(abs(sent.get(i, np.inf) - raw) < 0.5 for i, raw in home.items()):
+            done.set()
+
+    sub = performer.session.declare_subscriber(performer.keys.servo_state, on)
+    try:
+        assert done.wait(timeout_s), f"the face was not sent home within {timeout_s} s"
+    finally:
+        sub.undeclare()
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +51,17 @@ def performances(tmp_path_factory):
     runs = {}
     with Performer(SPEC, None, out, echo=lambda _: None) as performer:
         performer.wait_for_face()
+        # A servo stops inside its deadband on the side it came from. The head's first rest
+        # after power-up is approached from where the servos woke (for the twin's mouth opener,
+        # motor 23, from outside its 100-raw travel, where the face no longer moves), every
+        # later rest from inside the travel a speech moved through: replayed through the twin's
+        # servo model, motor 23 parks 2.7 raw apart between the two, and the lip gap differs by
+        # 0.6-0.7 px with either inverse pair, whatever the speech. One utterance first makes
+        # the rest before each measured speech a rest after motion, like the one after it.
+        warm_up, _ = synthesize_utterance(WARM_UP, "neutral", 1.0, "en-us+f3")
+        assert performer.perform(Speech(warm_up, 16000, WARM_UP), "neutral", lead_s=1.5,
+                                 tail_s=1.0).head.ok
+        wait_until_the_face_is_sent_home(performer)
         for emotion in EMOTIONS:
             pcm, _ = synthesize_utterance(SENTENCE, emotion, 1.0, "en-us+f3")
             runs[emotion] = performer.perform(Speech(pcm, 16000, SENTENCE), emotion, lead_s=1.5,
