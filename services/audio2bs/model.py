@@ -14,7 +14,7 @@ The model that ships (`EmotionGuidedTransformer`, architecture "emotion-guided-t
     z | label embedding, intensity, style ─► guide tokens (B, 6, d)
     c + proj(z) ─► N x [banded self-attention with relative position bias (look-ahead 1 frame),
                         emotion-guided cross-attention to the guide tokens, feed-forward]
-              ─► linear ─► sigmoid ─► (B, T, 33)
+              ─► linear ─► sigmoid (stretched by output_margin) ─► (B, T, 33)
 
 Every stage sees a bounded window of frames (`receptive_past` / `receptive_future` in all), which
 is what lets the streaming runner reproduce the whole-clip output exactly from chunks with bounded
@@ -202,6 +202,11 @@ class ModelConfig:
     guide_tokens: int = 4  # tokens the emotion vector is split into for the guided attention
     dropout: float = 0.1
     one_encoder: bool = False
+    # The output is a sigmoid stretched by this margin on both sides, (1 + 2m) s - m, clamped to
+    # [0, 1] at inference (not in training, so an overshoot still gets a gradient). A plain
+    # sigmoid (0, the checkpoints before it) reaches 0 only as its input goes to -inf, and the
+    # trained model rested its jaw at 0.065 even on digital silence, where the truth is 0.
+    output_margin: float = 0.0
 
     def __post_init__(self):
         if self.d_model % self.n_heads:
@@ -210,6 +215,8 @@ class ModelConfig:
             raise ValueError("enc_future needs one look-ahead per content conv layer")
         if any(f < 0 or f >= self.conv_kernel for f in self.enc_future):
             raise ValueError("each conv look-ahead must be in [0, conv_kernel)")
+        if not 0.0 <= self.output_margin <= 0.5:
+            raise ValueError(f"output_margin {self.output_margin} must be in [0, 0.5]")
 
 
 class _Conv(nn.Module):
@@ -406,7 +413,12 @@ class EmotionGuidedTransformer(Audio2BSModel):
         return content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
 
     def _output(self, h):
-        return torch.sigmoid(self.head(self.norm(h)))  # (B, T, 33)
+        y = torch.sigmoid(self.head(self.norm(h)))  # (B, T, 33)
+        m = self.cfg.output_margin
+        if m == 0.0:
+            return y
+        y = (1.0 + 2.0 * m) * y - m
+        return y if self.training else y.clamp(0.0, 1.0)
 
 
 DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
@@ -513,6 +525,15 @@ class LossWeights:
     # where the truth is open (closure 0.35 vs 0.00); weighted both ways (as here), weight 2:
     # 1.348 / 0.32 and 8: 1.375 / 0.34.
     closure: float = 0.0
+    # Absolute (L1) lip-closure error over every valid frame. Under a squared loss an unsure
+    # model predicts the mean closure (a half-closed mouth on every /p b m/ it is not sure of);
+    # under L1 it predicts the median: closed where closure is more likely than not, open
+    # elsewhere, which is what a viewer sees as a bilabial.
+    closure_l1: float = 0.0
+
+
+def _closure_l1(pred, target, mask):
+    return ((lip_closure(pred) - lip_closure(target)).abs() * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def _masked_closure(pred, target, mask):
@@ -606,10 +627,14 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
     if net.disentangled:
         clo = 0.5 * (clo + _masked_closure(cross, t["other"], mask))
     out["closure"] = clo
+    clo1 = _closure_l1(own, t["own"], mask)
+    if net.disentangled:
+        clo1 = 0.5 * (clo1 + _closure_l1(cross, t["other"], mask))
+    out["closure_l1"] = clo1
     out["total"] = (weights.cross * out["cross"] + weights.self * out["self"]
                     + weights.velocity * vel + weights.emotion * out["emotion"]
                     + weights.tie * out["tie"] + weights.landmark * out["landmark"]
-                    + weights.closure * clo)
+                    + weights.closure * clo + weights.closure_l1 * clo1)
     with torch.no_grad():
         out["emotion_acc"] = (logits.argmax(-1) == emotion).float().mean()
     return out

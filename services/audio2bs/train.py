@@ -53,6 +53,7 @@ class TrainConfig:
     lambda_tie: float = 0.1
     lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
     lambda_closure: float = 0.0  # lip closure, off (model.LossWeights.closure says why)
+    lambda_closure_l1: float = 0.0  # absolute lip-closure error (model.LossWeights.closure_l1)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them
@@ -81,7 +82,7 @@ class TrainConfig:
         return LossWeights(cross=self.lambda_cross, self=self.lambda_self,
                            velocity=self.lambda_velocity, emotion=self.lambda_emotion,
                            tie=self.lambda_tie, landmark=self.lambda_landmark,
-                           closure=self.lambda_closure)
+                           closure=self.lambda_closure, closure_l1=self.lambda_closure_l1)
 
 
 
@@ -165,12 +166,15 @@ def validate(net, sampler: PairSampler, cfg: TrainConfig, batches: int = 4,
 
 def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
           resume: bool = False, progress: bool = True, out: Path | None = None,
-          stop_after: int | None = None, device: str = "auto") -> dict:
+          stop_after: int | None = None, device: str = "auto",
+          init: Path | None = None) -> dict:
     """Train; checkpoints to run_dir/last.pt every `checkpoint_every` steps (resumable), the
     final model to `out` (and run_dir/final.pt). `stop_after` ends the session at that step
     with a resumable last.pt (a time-boxed run). `device` (auto|cpu|cuda) is where the net and
-    its batches live; not part of the config, so a run can resume on another device. Returns the
-    history and final figures."""
+    its batches live; not part of the config, so a run can resume on another device. `init`
+    starts from a checkpoint's weights and feature normalisation (fine-tuning: cfg.model must
+    build the same parameters, e.g. the checkpoint's config with another output_margin).
+    Returns the history and final figures."""
     import torch
     from tqdm import tqdm
 
@@ -184,6 +188,11 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
 
     device = resolve_device(device)
     net = build_model(cfg.model).to(device)
+    if init is not None:
+        ck = load_checkpoint(Path(init))
+        net.load_state_dict(ck["state_dict"])
+        mean, std = np.asarray(ck["norm_mean"]), np.asarray(ck["norm_std"])
+        log.info("fine-tuning from %s (its step %s)", init, ck.get("step"))
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     history: list[dict] = []
     step = 0
@@ -239,6 +248,8 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
     net.eval()
     final = run_dir / "final.pt"
     extra = {"parameters": count_parameters(net), "ablation": cfg.ablation}
+    if init is not None:
+        extra["initialised_from"] = str(init)
     recogniser = fit_recogniser(train_split, cfg.seed)
     if recogniser is not None:
         extra["emotion_recogniser"] = recogniser.to_state()

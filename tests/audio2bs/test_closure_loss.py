@@ -39,3 +39,17 @@ def test_padded_frames_do_not_count():
     mask = MASK.clone()
     mask[0, 7:] = 0
     assert _masked_closure(_clip([3, 8]), _clip([3]), mask) == 0
+
+
+def test_the_l1_closure_term_is_the_mean_absolute_closure_error_over_valid_frames():
+    from services.audio2bs.model import _closure_l1
+
+    truth = _clip([3, 4])
+    assert _closure_l1(truth, truth, MASK) == 0
+    # two frames missed by 0.8 each, over 10 valid frames
+    assert torch.isclose(_closure_l1(_clip([]), truth, MASK), torch.tensor(0.16))
+    # a half closure costs half a full miss (a squared error would charge a quarter): the median,
+    # not the mean, is what minimises it, so an unsure model closes or opens instead of hedging
+    half = _clip([])
+    half[0, 3:5, INDEX["mouthClose"]] = 0.4
+    assert torch.isclose(_closure_l1(half, truth, MASK), torch.tensor(0.08))

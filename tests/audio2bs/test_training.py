@@ -110,3 +110,18 @@ def test_refitting_the_recogniser_keeps_the_network_and_restores_recognition(tin
     assert r.probabilities.shape == (7,) and abs(float(r.probabilities.sum()) - 1) < 1e-5
     with pytest.raises(SystemExit, match="train it first"):
         refit_recognisers(tr, [tmp_path / "absent.pt"], seed=0)
+
+
+def test_fine_tuning_starts_from_the_checkpoints_weights_and_says_so(tiny_corpus, tmp_path):
+    tr, te = tiny_corpus
+    train(tr, te, _cfg(steps=4, eval_every=4), tmp_path / "a", progress=False,
+          out=tmp_path / "a.pt")
+    start = load_checkpoint(tmp_path / "a.pt")
+    # a learning rate of ~0: the fine-tuned weights are the checkpoint's, not a fresh init's
+    cfg = _cfg(steps=1, eval_every=1, lr=1e-12, lr_min=1e-12, warmup=1, seed=5)
+    train(tr, te, cfg, tmp_path / "b", progress=False, out=tmp_path / "b.pt",
+          init=tmp_path / "a.pt")
+    tuned = load_checkpoint(tmp_path / "b.pt")
+    for k, w in start["state_dict"].items():
+        torch.testing.assert_close(tuned["state_dict"][k], w, rtol=0, atol=1e-6)
+    assert tuned["initialised_from"] == str(tmp_path / "a.pt")
