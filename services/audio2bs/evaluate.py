@@ -259,19 +259,24 @@ def evaluate_model(model, split, idx, basis, emotion_mode: str = "auto",
     return out
 
 
-def stream_lve(model, split, idx, basis, chunk_s: float = 0.1) -> dict:
-    """LVE of the same held-out utterances decoded as a live stream (chunks of `chunk_s`, emotion
-    `auto` re-recognised as the audio arrives, against the speaker's other utterances), next to
-    the look-ahead the stream needed."""
+STREAM_SPANS_S = ((0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, None))  # time since the clip began
+
+
+def stream_lve(model, split, idx, basis, chunk_s: float = 0.1, emotion_mode: str = "auto") -> dict:
+    """LVE of the same held-out utterances decoded as a live stream (chunks of `chunk_s`), next
+    to the look-ahead the stream needed and the LVE by time since the clip began. `auto`: the
+    emotion re-recognised as the audio arrives, against the speaker's other utterances;
+    `label`: given, so what is left is the cost of the look-ahead alone."""
     import copy
 
-    baselines = speaker_baselines(model, split, idx)
+    baselines = speaker_baselines(model, split, idx) if emotion_mode == "auto" else {}
     chunk = int(chunk_s * SAMPLE_RATE)
-    lves, lookahead = [], 0.0
+    lves, times, lookahead = [], [], 0.0
     for i in idx:
         if i in baselines:
             model.set_baseline("eval", copy.deepcopy(baselines[i]))
-        st = model.stream(emotion="auto", intensity=float(split.intensity[i]), style=0,
+        control = EMOTIONS[int(split.emotion[i])] if emotion_mode == "label" else "auto"
+        st = model.stream(emotion=control, intensity=float(split.intensity[i]), style=0,
                           speaker="eval")
         pcm = split.pcm_of(i)
         frames = [st.push(pcm[a:a + chunk]) for a in range(0, len(pcm), chunk)] + [st.finish()]
@@ -280,7 +285,14 @@ def stream_lve(model, split, idx, basis, chunk_s: float = 0.1) -> dict:
         gt = split.bs_of(i).astype(np.float32)
         k = min(len(gt), len(pred))
         lves.append(lve_eve(pred[:k], gt[:k], basis)[0])
-    return {"stream_lve_mm": float(np.concatenate(lves).mean()),
+        times.append(np.arange(k) / FPS)
+    lve, t = np.concatenate(lves), np.concatenate(times)
+    by_time = {}
+    for a, b in STREAM_SPANS_S:
+        sel = (t >= a) & (t < (b if b is not None else np.inf))
+        if sel.any():
+            by_time[f"{a:g}-{b:g}s" if b is not None else f"{a:g}s-"] = float(lve[sel].mean())
+    return {"stream_lve_mm": float(lve.mean()), "stream_lve_mm_by_time": by_time,
             "stream_chunk_ms": chunk_s * 1000, "stream_algorithmic_lookahead_ms":
             round(lookahead * 1000, 1)}
 
@@ -363,6 +375,7 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
         report[name]["checkpoint"] = str(path)
     full = Audio2BS.load(checkpoint, threads=threads)
     report["full_stream"] = stream_lve(full, test, idx, basis)
+    report["full_stream_label"] = stream_lve(full, test, idx, basis, emotion_mode="label")
     report["real_speech"] = real_speech_report(full, realspeech_cache)
     report["full_label_control"] = evaluate_model(full, test, idx, basis, emotion_mode="label",
                                                   phonemes=phonemes)
@@ -388,6 +401,10 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
                          "emotion_accuracy_cold": g("full", "emotion_accuracy_cold"),
                          "emotion_accuracy_online": g("full", "emotion_accuracy_online"),
                          "stream_lve_mm": g("full_stream", "stream_lve_mm"),
+                         # the emotion given: what the look-ahead alone costs (the utterance
+                         # mode's figure with the label is full_label_control's lve_mm)
+                         "stream_lve_mm_label": g("full_stream_label", "stream_lve_mm"),
+                         "lve_mm_label": g("full_label_control", "lve_mm"),
                          "jaw_peak_ratio": g("full", "jaw_peak_ratio"),
                          "bilabial_closure_rate": g("full", "bilabial_closure_rate")}
     real = report["real_speech"]

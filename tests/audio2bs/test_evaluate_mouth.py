@@ -92,3 +92,22 @@ def test_held_out_evaluation_reports_jaw_peaks_and_lip_closures_of_the_shipped_m
     assert 0.3 < out["jaw_peak_ratio"] < 1.5
     assert 0.0 <= out["bilabial_closure_rate"] <= 1.0
     assert out["lve_mm"] < 2.5  # the existing keys are still there
+
+
+def test_a_labelled_stream_scores_the_utterance_modes_lve_and_reports_it_by_time(model, heldout):
+    """With the emotion given, streaming in 100 ms chunks decodes the same frames as the whole
+    clip (the look-ahead is bounded, not approximated), so stream_lve_mm_label equals the
+    label-controlled utterance LVE; the spans split the same frames by time since the start."""
+    from services.audio2bs.corpus import Split, pack
+    from services.audio2bs.evaluate import evaluate_model, stream_lve
+
+    items = heldout[:6]
+    d = pack([it for it, _ in items], [r for _, r in items])
+    split = Split(**{k: d[k] for k in ("mel", "mel_off", "bs", "bs_off", "emotion", "intensity",
+                                       "voice", "sentence", "group", "text", "pcm", "pcm_off")})
+    idx = range(len(split))
+    clip = evaluate_model(model, split, idx, None, emotion_mode="label")
+    stream = stream_lve(model, split, idx, None, emotion_mode="label")
+    assert stream["stream_lve_mm"] == pytest.approx(clip["lve_mm"], rel=1e-4)
+    assert set(stream["stream_lve_mm_by_time"]) >= {"0-1s", "1-2s"}
+    assert all(v > 0 for v in stream["stream_lve_mm_by_time"].values())
