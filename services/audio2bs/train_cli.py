@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from shared.device import add_device_argument
@@ -44,12 +45,20 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="refit the prosody emotion recogniser from the corpus into the existing "
                         "checkpoints (--out, or the shipped ones of --ablation); the networks "
                         "are not touched")
+    p.add_argument("--init", nargs="?", const="shipped", default=None, metavar="CHECKPOINT",
+                   help="fine-tune: start from CHECKPOINT (alone: the shipped checkpoint of each "
+                        "ablation) instead of from scratch")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: config)")
+    p.add_argument("--output-margin", type=float, default=None,
+                   help="the decoder's output margin (model.ModelConfig.output_margin); with "
+                        "--init the checkpoint's model config is kept otherwise")
     p.add_argument("--rebuild-corpus", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
 
 def run_train(args: argparse.Namespace) -> int:
     from services.audio2bs.corpus import ensure_corpus, load_split
+    from services.audio2bs.model import default_model_config
     from services.audio2bs.train import TrainConfig, train
 
     paths = ensure_corpus(args.corpus, args.rebuild_corpus, not args.no_progress)
@@ -66,12 +75,20 @@ def run_train(args: argparse.Namespace) -> int:
         kw = {"ablation": ab, "seed": args.seed, "threads": args.threads}
         if args.steps:
             kw["steps"] = args.steps
-        cfg = TrainConfig(**kw)
         out = args.out if (args.out and len(ablations) == 1) else CHECKPOINTS[ab]
+        init = None
+        if args.init:
+            init = _fine_tune_start(CHECKPOINTS[ab] if args.init == "shipped" else
+                                    Path(args.init), kw, args)
+        elif args.output_margin is not None:
+            kw["model"] = replace(default_model_config(), output_margin=args.output_margin)
+        if args.lr:
+            kw.update(lr=args.lr, lr_min=args.lr / 20, warmup=min(100, kw.get("steps", 100) // 10))
+        cfg = TrainConfig(**kw)
         name = "full" if ab == "none" else ab
         r = train(tr, te, cfg, args.runs / name, resume=args.resume,
                   progress=not args.no_progress, out=out, stop_after=args.stop_after,
-                  device=args.device)
+                  device=args.device, init=init)
         if r["step"] < cfg.steps:  # time-boxed: ship the model at the step reached
             ship_partial(Path(r["checkpoint"]), out)
             r["checkpoint"] = str(out)
@@ -80,6 +97,27 @@ def run_train(args: argparse.Namespace) -> int:
                          "parameters": r["parameters"], "val": last.get("val", {})}
     print(json.dumps(results))
     return 0
+
+
+def _fine_tune_start(checkpoint: Path, kw: dict, args: argparse.Namespace) -> Path:
+    """`--init`: a copy of `checkpoint` to start from (the run may overwrite the original), and
+    its model config (with --output-margin applied) into `kw`."""
+    import shutil
+
+    from services.audio2bs.model import config_from_dict, load_checkpoint
+    from services.audio2bs.train import TrainConfig
+
+    if not Path(checkpoint).exists():
+        raise SystemExit(f"--init: no checkpoint at {checkpoint} to fine-tune; train it first")
+    ck = load_checkpoint(checkpoint)
+    model = config_from_dict(type(TrainConfig().model), ck["model_config"])
+    if args.output_margin is not None:
+        model = replace(model, output_margin=args.output_margin)
+    kw["model"] = model
+    start = args.runs / f"init-{Path(checkpoint).name}"
+    start.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(checkpoint, start)
+    return start
 
 
 def refit_recognisers(train_split, checkpoints: list[Path], seed: int) -> int:

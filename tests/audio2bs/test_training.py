@@ -125,3 +125,20 @@ def test_fine_tuning_starts_from_the_checkpoints_weights_and_says_so(tiny_corpus
     for k, w in start["state_dict"].items():
         torch.testing.assert_close(tuned["state_dict"][k], w, rtol=0, atol=1e-6)
     assert tuned["initialised_from"] == str(tmp_path / "a.pt")
+
+
+def test_the_cli_fine_tunes_from_a_copy_of_the_checkpoint_with_its_config_and_a_new_margin(
+        tmp_path):
+    import argparse
+
+    from services.audio2bs.train_cli import CHECKPOINTS, _fine_tune_start
+
+    args = argparse.Namespace(output_margin=0.1, runs=tmp_path)
+    kw: dict = {}
+    start = _fine_tune_start(CHECKPOINTS["none"], kw, args)
+    shipped = load_checkpoint(CHECKPOINTS["none"])
+    assert start != CHECKPOINTS["none"] and start.read_bytes() == CHECKPOINTS["none"].read_bytes()
+    assert kw["model"].output_margin == 0.1
+    assert kw["model"].d_model == shipped["model_config"]["d_model"]
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        _fine_tune_start(tmp_path / "missing.pt", {}, args)
