@@ -623,18 +623,20 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
         out["cross"] = torch.zeros((), device=feat.device)
     out["velocity"] = vel
     out["landmark"] = lm if use_landmarks else torch.zeros((), device=feat.device)
-    clo = _masked_closure(own, t["own"], mask)
-    if net.disentangled:
-        clo = 0.5 * (clo + _masked_closure(cross, t["other"], mask))
-    out["closure"] = clo
-    clo1 = _closure_l1(own, t["own"], mask)
-    if net.disentangled:
-        clo1 = 0.5 * (clo1 + _closure_l1(cross, t["other"], mask))
-    out["closure_l1"] = clo1
+    # the closure terms (off by default) cost nothing per step unless weighted
+    for key, term, weight in (("closure", _masked_closure, weights.closure),
+                              ("closure_l1", _closure_l1, weights.closure_l1)):
+        if weight > 0:
+            v = term(own, t["own"], mask)
+            if net.disentangled:
+                v = 0.5 * (v + term(cross, t["other"], mask))
+        else:
+            v = torch.zeros((), device=feat.device)
+        out[key] = v
     out["total"] = (weights.cross * out["cross"] + weights.self * out["self"]
                     + weights.velocity * vel + weights.emotion * out["emotion"]
                     + weights.tie * out["tie"] + weights.landmark * out["landmark"]
-                    + weights.closure * clo + weights.closure_l1 * clo1)
+                    + weights.closure * out["closure"] + weights.closure_l1 * out["closure_l1"])
     with torch.no_grad():
         out["emotion_acc"] = (logits.argmax(-1) == emotion).float().mean()
     return out

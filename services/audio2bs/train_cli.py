@@ -83,7 +83,8 @@ def run_train(args: argparse.Namespace) -> int:
         elif args.output_margin is not None:
             kw["model"] = replace(default_model_config(), output_margin=args.output_margin)
         if args.lr:
-            kw.update(lr=args.lr, lr_min=args.lr / 20, warmup=min(100, kw.get("steps", 100) // 10))
+            steps = kw.get("steps", TrainConfig.steps)  # the warm-up: a tenth, at most 100
+            kw.update(lr=args.lr, lr_min=args.lr / 20, warmup=min(100, steps // 10))
         cfg = TrainConfig(**kw)
         name = "full" if ab == "none" else ab
         r = train(tr, te, cfg, args.runs / name, resume=args.resume,
