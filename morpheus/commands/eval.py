@@ -5,4 +5,5 @@ add_arguments, run = make_verb("eval", "EVAL", ("services.inverse.train_cli",
                                                 "services.audio2bs.train_cli",
                                                 "morpheus.perform.loop_eval",
                                                 "morpheus.babbling.curve",
-                                                "morpheus.expressions.evaluate"))
+                                                "morpheus.expressions.evaluate",
+                                                "morpheus.expressions.templates"))

@@ -30,7 +30,7 @@ from services.audio2bs import features, jit_cache
 from services.audio2bs.augment import AugmentConfig, augment
 from services.audio2bs.corpus_real import REAL_VOICE, real_training_part
 from services.audio2bs.espeak import Phoneme, Prosody, WordTiming, synthesize
-from services.audio2bs.groundtruth import FaceStyle, ground_truth
+from services.audio2bs.groundtruth import FaceStyle, definition_hash, ground_truth
 from services.audio2bs.prosody import prosody_features
 from shared.emotions import EMOTION_INDEX, EMOTIONS
 from shared.speech import FPS, SAMPLE_RATE
@@ -467,7 +467,8 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
         np.savez(path, **pack(items, rendered))
         paths[split] = path
     meta = {"config": asdict(cfg), "voices": list(cfg.train_voices) + list(cfg.test_voices),
-            "emotions": list(cfg.emotions), "fps": FPS, "sample_rate": SAMPLE_RATE}
+            "emotions": list(cfg.emotions), "fps": FPS, "sample_rate": SAMPLE_RATE,
+            "ground_truth": definition_hash()}
     (out_dir / "corpus.json").write_text(json.dumps(meta, indent=1))
     return paths
 
@@ -547,4 +548,19 @@ def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True) ->
     paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
     if rebuild or not all(p.exists() for p in paths.values()):
         return build_corpus(folder, CorpusConfig(), progress=progress)
+    built_with = stale_ground_truth(folder)
+    if built_with is not None:
+        log.warning("corpus %s: its ground truth was made with other tables (%s, now %s): "
+                    "rebuilding it", folder, built_with, definition_hash())
+        return build_corpus(folder, CorpusConfig(), progress=progress)
     return paths
+
+
+def stale_ground_truth(folder: Path) -> str | None:
+    """The ground-truth fingerprint `folder`'s corpus was built with when it is not the current
+    one ("unknown" for corpora from before the fingerprint), else None."""
+    meta_path = Path(folder) / "corpus.json"
+    if not meta_path.exists():
+        return None  # split files without metadata (made by hand, e.g. in tests): taken as they are
+    built_with = json.loads(meta_path.read_text()).get("ground_truth", "unknown")
+    return None if built_with == definition_hash() else built_with

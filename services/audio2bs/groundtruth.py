@@ -110,28 +110,42 @@ def _vector(targets: dict[str, float]) -> np.ndarray:
     return v
 
 
-# Emotion expression templates at intensity 1 (brows, eyelids, cheeks, nose, mouth corners).
+# Emotion expression templates at intensity 1: FACS prototypes (Ekman & Friesen's EMFACS), each
+# action unit as the ARKit blendshapes that make it on the rig:
+#   AU1 inner brow raiser = browInnerUp; AU2 outer brow raiser = browOuterUp; AU4 brow lowerer =
+#   browDown; AU5 upper lid raiser = eyeWide; AU6 cheek raiser = cheekSquint (+ a little
+#   eyeSquint); AU7 lid tightener = eyeSquint; AU9 nose wrinkler = noseSneer (it also lowers the
+#   inner brow and lifts the cheek); AU10 upper lip raiser = mouthUpperUp; AU12 lip corner puller
+#   = mouthSmile; AU15 lip corner depressor = mouthFrown; AU20 lip stretcher = mouthStretch;
+#   AU23/24 lip tightener / presser = mouthPress; AU26 jaw drop = jawOpen.
+# Amplitudes were chosen with an expression classifier trained on human faces reading the rig's
+# face (docs/expressions.md, "Templates"): at these values happy, fear and disgust read as asked
+# on the still face and while speaking; angry reads neutral or sad whatever its amplitude.
 TEMPLATES: dict[str, dict[str, float]] = {
     "neutral": {},
-    "happy": {"cheekSquintLeft": 0.5, "cheekSquintRight": 0.5, "mouthSmileLeft": 0.7,
-              "mouthSmileRight": 0.7, "eyeSquintLeft": 0.3, "eyeSquintRight": 0.3,
-              "browOuterUpLeft": 0.1, "browOuterUpRight": 0.1},
-    "angry": {"browDownLeft": 0.8, "browDownRight": 0.8, "eyeSquintLeft": 0.4,
-              "eyeSquintRight": 0.4, "noseSneerLeft": 0.35, "noseSneerRight": 0.35,
-              "mouthPressLeft": 0.25, "mouthPressRight": 0.25, "mouthFrownLeft": 0.2,
-              "mouthFrownRight": 0.2},
-    "sad": {"browInnerUp": 0.7, "mouthFrownLeft": 0.6, "mouthFrownRight": 0.6,
-            "eyeBlinkLeft": 0.25, "eyeBlinkRight": 0.25, "mouthPressLeft": 0.15,
-            "mouthPressRight": 0.15},
-    "fear": {"browInnerUp": 0.7, "browOuterUpLeft": 0.5, "browOuterUpRight": 0.5,
-             "eyeWideLeft": 0.7, "eyeWideRight": 0.7, "mouthStretchLeft": 0.45,
-             "mouthStretchRight": 0.45},
-    "disgust": {"noseSneerLeft": 0.7, "noseSneerRight": 0.7, "browDownLeft": 0.4,
-                "browDownRight": 0.4, "mouthUpperUpLeft": 0.45, "mouthUpperUpRight": 0.45,
-                "cheekSquintLeft": 0.3, "cheekSquintRight": 0.3, "mouthFrownLeft": 0.3,
-                "mouthFrownRight": 0.3, "eyeSquintLeft": 0.3, "eyeSquintRight": 0.3},
-    "surprise": {"browInnerUp": 0.8, "browOuterUpLeft": 0.8, "browOuterUpRight": 0.8,
-                 "eyeWideLeft": 0.8, "eyeWideRight": 0.8, "jawOpen": 0.12, "mouthFunnel": 0.1},
+    # AU6 + AU12
+    "happy": {"cheekSquintLeft": 0.8, "cheekSquintRight": 0.8, "mouthSmileLeft": 0.9,
+              "mouthSmileRight": 0.9, "eyeSquintLeft": 0.3, "eyeSquintRight": 0.3},
+    # AU4 + AU5 + AU7 + AU23
+    "angry": {"browDownLeft": 1.0, "browDownRight": 1.0, "eyeWideLeft": 0.5,
+              "eyeWideRight": 0.5, "eyeSquintLeft": 0.5, "eyeSquintRight": 0.5,
+              "mouthPressLeft": 0.8, "mouthPressRight": 0.8},
+    # AU1 + AU4 + AU15 (and lids a little lowered)
+    "sad": {"browInnerUp": 0.9, "browDownLeft": 0.4, "browDownRight": 0.4,
+            "mouthFrownLeft": 0.9, "mouthFrownRight": 0.9, "eyeBlinkLeft": 0.2,
+            "eyeBlinkRight": 0.2},
+    # AU1 + AU2 + AU4 + AU5 + AU20 + AU26
+    "fear": {"browInnerUp": 1.0, "browOuterUpLeft": 0.6, "browOuterUpRight": 0.6,
+             "browDownLeft": 0.3, "browDownRight": 0.3, "eyeWideLeft": 1.0, "eyeWideRight": 1.0,
+             "mouthStretchLeft": 0.8, "mouthStretchRight": 0.8, "jawOpen": 0.3},
+    # AU9 + AU10 + AU15 (AU9's brow lowering, cheek raise and lid narrowing with it)
+    "disgust": {"noseSneerLeft": 1.0, "noseSneerRight": 1.0, "mouthUpperUpLeft": 1.0,
+                "mouthUpperUpRight": 1.0, "mouthFrownLeft": 0.7, "mouthFrownRight": 0.7,
+                "browDownLeft": 0.5, "browDownRight": 0.5, "eyeSquintLeft": 0.4,
+                "eyeSquintRight": 0.4, "cheekSquintLeft": 0.3, "cheekSquintRight": 0.3},
+    # AU1 + AU2 + AU5 + AU26
+    "surprise": {"browInnerUp": 0.9, "browOuterUpLeft": 0.9, "browOuterUpRight": 0.9,
+                 "eyeWideLeft": 0.8, "eyeWideRight": 0.8, "jawOpen": 0.35},
 }
 # Accent on stressed vowels: which coefficients move with the pitch accent, and how much.
 ACCENTS: dict[str, dict[str, float]] = {
@@ -148,6 +162,29 @@ ARTICULATION = {"neutral": 1.0, "happy": 1.1, "angry": 1.2, "sad": 0.75, "fear":
                 "disgust": 0.85, "surprise": 1.15}
 assert set(TEMPLATES) == set(EMOTIONS) == set(ACCENTS) == set(ARTICULATION)
 _TEMPLATE_V = {e: _vector(t) for e, t in TEMPLATES.items()}
+
+def template_vector(emotion: str) -> np.ndarray:
+    """(33,) the emotion's expression template at intensity 1 (a copy)."""
+    if emotion not in TEMPLATES:
+        raise ValueError(f"unknown emotion {emotion!r}; one of {EMOTIONS}")
+    return _TEMPLATE_V[emotion].copy()
+
+
+def viseme_vector(viseme: str) -> np.ndarray:
+    """(33,) a viseme's mouth target (VISEMES; a copy)."""
+    return _VISEME_V[viseme].copy()
+
+
+def definition_hash() -> str:
+    """A fingerprint of the tables the ground truth is made from: a corpus built with other
+    tables is stale (corpus.ensure_corpus rebuilds it rather than train on the old truth)."""
+    import hashlib
+    import json
+
+    tables = [VISEMES, DOMINANCE, _LOW_DOMINANCE, TEMPLATES, ACCENTS, ARTICULATION]
+    return hashlib.sha256(json.dumps(tables, sort_keys=True).encode()).hexdigest()[:16]
+
+
 _ACCENT_V = {e: _vector(t) for e, t in ACCENTS.items()}
 _VISEME_V = {k: _vector(t) for k, t in VISEMES.items()}
 _MOUTH = np.zeros(NUM_BLENDSHAPES, bool)

@@ -425,8 +425,11 @@ DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
 
 
 def default_model_config() -> ModelConfig:
-    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size."""
-    return ModelConfig()
+    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size, its
+    output stretched by a margin of 0.1 (a fine-tune with it: the jaw's rest on real speech 0.080
+    -> 0.058, `real_corr_gt` 0.688 -> 0.703; models/audio2bs/README.md). The dataclass's own
+    default stays 0 because checkpoints from before the field decode with it."""
+    return ModelConfig(output_margin=0.1)
 
 
 # -- building, checkpoints --------------------------------------------------------------------
