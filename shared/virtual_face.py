@@ -189,19 +189,9 @@ def _rotation_x(points: np.ndarray, pivot: np.ndarray, angle: float) -> np.ndarr
 
 
 # -- the 33 shapes ----------------------------------------------------------------------------
-# Amplitudes (mm at coefficient 1, the shape's full activation) are those of an adult face's
-# marked expression: brows move 6-7.5 mm, eyelids close the measured lid gap, the upper lid rises
-# ~4 mm, the jaw opens ~14 mm at the chin, lip corners travel 6-10 mm. The expression shapes
-# (brows, lid raise, cheeks, nose, the lip corners and lips' raise and press) were 2/3 of these
-# until an expression classifier trained on human faces read the rig's happy, fear and disgust
-# as neutral on its own neutral's photograph (docs/expressions.md, "Templates").
-# Every field is 0 far from its region.
-
-# The expression shapes whose amplitudes were raised by half (above); the rest are speech's.
-EXPRESSION_SHAPES = tuple(n for n in BLENDSHAPES if n.startswith((
-    "browDown", "browInnerUp", "browOuterUp", "eyeWide", "cheekSquint", "noseSneer", "mouthSmile",
-    "mouthFrown", "mouthStretch", "mouthPress", "mouthUpperUp")))
-
+# Amplitudes (mm at coefficient 1) are chosen to be plausible for an adult face: brows move
+# 4-6 mm, eyelids close the measured lid gap, the jaw opens ~14 mm at the chin, lip corners
+# travel 5-7 mm. Every field is 0 far from its region.
 
 def _shapes(g: _Geometry) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
@@ -219,15 +209,15 @@ def _shapes(g: _Geometry) -> dict[str, np.ndarray]:
         gap = g.lid_gap(s)
 
         # Brows lowered and drawn together (corrugator), the upper lid following a little.
-        out[f"browDown{S}"] = _vec(brow, (3.0 * toward_mid, 6.0, 0.0)) + _vec(0.25 * lid_up,
-                                                                               (0.0, 1.5, 0.0))
+        out[f"browDown{S}"] = _vec(brow, (1.5 * toward_mid, 4.0, 0.0)) + _vec(0.25 * lid_up,
+                                                                               (0.0, 1.0, 0.0))
         # Outer brow raised (frontalis, lateral part).
         out[f"browOuterUp{S}"] = _vec(g.gauss(g.p[BROW_OUTER[s]], 14.0) * g.side(s) * above_eyes,
-                                      (0.75 * outward, -7.5, 0.0))
+                                      (0.5 * outward, -5.0, 0.0))
         # Cheek raised under the eye (orbicularis, outer part), pushing the lower lid up.
         cheek_c = g.eye_c[s] + np.array([0.3 * outward * 20.0, 20.0, 0.0])
         cheek = g.gauss(cheek_c, 14.0) * g.side(s) * (1 - above_eyes) * (1 - g.mask("mouth"))
-        out[f"cheekSquint{S}"] = _vec(cheek, (0.0, -4.5, -1.5)) + _vec(lid_lo, (0.0, -2.25, 0.0))
+        out[f"cheekSquint{S}"] = _vec(cheek, (0.0, -3.0, -1.0)) + _vec(lid_lo, (0.0, -1.5, 0.0))
         # Blink: the upper lid travels down to the lower lid (90 % of the gap); the lower rises.
         out[f"eyeBlink{S}"] = (_vec(lid_up * gap, (0.0, 0.9, 0.0))
                                + _vec(lid_lo * gap, (0.0, -0.1, 0.0)))
@@ -235,38 +225,38 @@ def _shapes(g: _Geometry) -> dict[str, np.ndarray]:
         out[f"eyeSquint{S}"] = (_vec(lid_lo * gap, (0.0, -0.33, 0.0))
                                 + _vec(lid_up * gap, (0.0, 0.17, 0.0))
                                 + _vec(0.3 * cheek, (0.0, -1.0, 0.0)))
-        # Wide: upper lid raised 3.75 mm, lower lid lowered 0.75 mm.
-        out[f"eyeWide{S}"] = _vec(lid_up, (0.0, -3.75, 0.0)) + _vec(lid_lo, (0.0, 0.75, 0.0))
+        # Wide: upper lid raised 2.5 mm, lower lid lowered 0.5 mm.
+        out[f"eyeWide{S}"] = _vec(lid_up, (0.0, -2.5, 0.0)) + _vec(lid_lo, (0.0, 0.5, 0.0))
 
         corner = g.gauss(g.corner[s], 12.0) * g.side(s, soft_mm=4.0)
         corner_wide = g.gauss(g.corner[s], 22.0) * g.side(s, soft_mm=4.0)
         lower_face = (1 - above_eyes) * _smoothstep((g.y - g.eye_c[s][1] - 8.0) / 6.0)
         # Smile: corner up and out, the cheek bulging up and forward.
-        out[f"mouthSmile{S}"] = (_vec(corner * lower_face, (6.75 * outward, -7.5, 1.5))
-                                 + _vec(cheek, (0.0, -3.0, -2.25)))
+        out[f"mouthSmile{S}"] = (_vec(corner * lower_face, (4.5 * outward, -5.0, 1.0))
+                                 + _vec(cheek, (0.0, -2.0, -1.5)))
         # Frown: corner down (depressor anguli oris), slightly out.
-        out[f"mouthFrown{S}"] = _vec(corner * lower_face, (1.5 * outward, 6.0, 0.0))
+        out[f"mouthFrown{S}"] = _vec(corner * lower_face, (1.0 * outward, 4.0, 0.0))
         # Stretch: corner pulled out and a little down (risorius / platysma).
         out[f"mouthStretch{S}"] = _vec(corner_wide * lower_face * (1 - 0.5 * g.mask("nose")),
-                                       (7.5 * outward, 2.25, 0.75))
+                                       (5.0 * outward, 1.5, 0.5))
         half = g.side(s, soft_mm=3.0)
         # Press: that half of the lips pressed together and thinned.
-        out[f"mouthPress{S}"] = (_vec(upper_lip * half, (0.0, 1.8, 0.75))
-                                 + _vec(lower_lip * half, (0.0, -1.8, 0.75)))
+        out[f"mouthPress{S}"] = (_vec(upper_lip * half, (0.0, 1.2, 0.5))
+                                 + _vec(lower_lip * half, (0.0, -1.2, 0.5)))
         # Lower lip of that side pulled down (depressor labii inferioris), chin a little.
         lip_half = g.gauss(g.corner[s] * 0.5 + g.mouth_c * 0.5, 14.0, dims=1) * half
         out[f"mouthLowerDown{S}"] = _vec(lower_lip * lip_half, (0.0, 3.5, -0.5))
         # Upper lip of that side raised (levator labii superioris).
-        out[f"mouthUpperUp{S}"] = _vec(upper_lip * lip_half, (0.0, -4.5, -0.75))
+        out[f"mouthUpperUp{S}"] = _vec(upper_lip * lip_half, (0.0, -3.0, -0.5))
         # Sneer: the nostril wing and the skin beside the nose raised, brow centre lowered a little.
         ala = g.gauss(g.p[NOSE_ALA[s]], 9.0) * g.side(s)
-        out[f"noseSneer{S}"] = (_vec(ala, (0.45 * toward_mid, -4.5, -0.75))
+        out[f"noseSneer{S}"] = (_vec(ala, (0.3 * toward_mid, -3.0, -0.5))
                                 + _vec(g.gauss(g.p[BROW_INNER[s]], 8.0) * g.side(s) * above_eyes,
-                                       (0.0, 1.5, 0.0)))
+                                       (0.0, 1.0, 0.0)))
 
     # Both inner brows raised (frontalis, medial part).
     inner = sum(g.gauss(g.p[BROW_INNER[s]], 13.0) for s in SIDES)
-    out["browInnerUp"] = _vec(np.clip(inner, 0, 1) * above_eyes, (0.0, -7.5, 0.0))
+    out["browInnerUp"] = _vec(np.clip(inner, 0, 1) * above_eyes, (0.0, -5.0, 0.0))
 
     # Jaw: a rotation of the lower face about the temporomandibular axis (behind the face at the
     # height of the nose base), weighted 1 on the lower lip, chin and jaw and fading up to the

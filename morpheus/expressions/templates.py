@@ -1,21 +1,23 @@
 """`morpheus eval templates`: can a person read the emotion templates themselves, before any
 model or motor is involved?
 
-Each emotion's expression template at intensity 1 (services/audio2bs/groundtruth.py, the
-ground truth audio2bs learns) is put on the rig (shared/virtual_face.py) and drawn as the virtual
-face is drawn in performance.mp4 (the rig's neutral photograph deformed by it,
-morpheus/perform/virtual_render.py), twice: still, and speaking (with a mid-vowel mouth, the
+Each emotion's expression template at intensity 1 is put on the rig (shared/virtual_face.py) and
+drawn as the virtual face is drawn in performance.mp4 (the rig's neutral photograph deformed by
+it, morpheus/perform/virtual_render.py), twice: still, and speaking (with a mid-vowel mouth, the
 viseme "@"). The independent classifier (morpheus/expressions/classifier.py) reads each picture.
 This is the ceiling of `morpheus eval expressions`' virtual half: a template that does not read
 here cannot read in a performance.
 
-    morpheus eval templates [--rig-gain 0.667] [--out docs/expressions-templates.jpg]
+    morpheus eval templates [--templates shipped|facs] [--rig-gain 1.5]
+                            [--out docs/expressions-templates.jpg]
 
-`--rig-gain G` draws the expression shapes (shared.virtual_face.EXPRESSION_SHAPES) at G times
-their amplitude: 2/3 is the rig before its expression shapes were raised by half (22 Dec 2026).
-Last line, one JSON object: `template_accuracy` (the share of the paper's four emotions x two
-poses read as asked), `read` (per emotion and pose: the label and its probability),
-`neutral_read_as` (still and speaking).
+`--templates shipped` are the ground truth's (groundtruth.TEMPLATES, what audio2bs learns);
+`facs` the FACS prototypes proposed on 22 Dec 2026 (groundtruth.FACS_TEMPLATES, not trained on).
+`--rig-gain G` draws the expression shapes (EXPRESSION_SHAPES below: brows, the upper lid's
+raise, cheeks, nose, lip corners, the upper lip's raise, the lips' press) at G times the rig's
+amplitude; the speech shapes keep theirs. Last line, one JSON object: `template_accuracy` (the
+share of the paper's four emotions x two poses read as asked), `per_emotion`, `read` (per emotion
+and pose: the label and its probability), `neutral_read_as` (still and speaking).
 """
 from __future__ import annotations
 
@@ -29,35 +31,53 @@ FOUR = ("happy", "angry", "disgust", "fear")
 SHOWN = ("neutral", *FOUR, "sad", "surprise")
 POSES = ("still", "speaking")
 SPEAKING_VISEME = "@"  # a mid vowel: jaw 0.28, lower lip 0.1
+# The shapes of expression rather than of speech: what --rig-gain scales.
+EXPRESSION_PREFIXES = ("browDown", "browInnerUp", "browOuterUp", "eyeWide", "cheekSquint",
+                       "noseSneer", "mouthSmile", "mouthFrown", "mouthStretch", "mouthPress",
+                       "mouthUpperUp")
 
 
 def add_arguments(p) -> None:
+    p.add_argument("--templates", choices=("shipped", "facs"), default="shipped",
+                   help="the ground truth's templates (shipped) or the proposed FACS prototypes")
     p.add_argument("--rig-gain", type=float, default=1.0,
-                   help="the expression shapes' amplitude as a fraction of the rig's, in (0, 1] "
-                        "(2/3: the rig before 22 Dec 2026)")
+                   help="the expression shapes' amplitude as a multiple of the rig's (0, 3]")
     p.add_argument("--out", type=Path, default=Path("docs/expressions-templates.jpg"),
                    help="the picture: each emotion still and speaking, with what was read")
 
 
-def template_poses(rig_gain: float = 1.0) -> dict[tuple[str, str], np.ndarray]:
-    """(emotion, pose) -> the (33,) coefficients drawn, the expression shapes scaled by
-    `rig_gain` (the rig is linear and clips to [0, 1], so for a gain <= 1 scaling a coefficient
-    scales that shape's amplitude)."""
-    from services.audio2bs.groundtruth import template_vector, viseme_vector
-    from shared.blendshapes import INDEX, NUM_BLENDSHAPES
-    from shared.virtual_face import EXPRESSION_SHAPES
+def expression_shapes() -> tuple[str, ...]:
+    from shared.blendshapes import BLENDSHAPES
 
-    if not 0.0 < rig_gain <= 1.0:
-        raise ValueError(f"--rig-gain {rig_gain} must be in (0, 1]")
-    gain = np.ones(NUM_BLENDSHAPES)
-    gain[[INDEX[n] for n in EXPRESSION_SHAPES]] = rig_gain
+    return tuple(n for n in BLENDSHAPES if n.startswith(EXPRESSION_PREFIXES))
+
+
+def scaled_rig(rig_gain: float):
+    """The default rig with its expression shapes' displacement fields times `rig_gain`."""
+    from shared.blendshapes import INDEX
+    from shared.virtual_face import VirtualFace, default_rig
+
+    if not 0.0 < rig_gain <= 3.0:
+        raise ValueError(f"--rig-gain {rig_gain} must be in (0, 3]")
+    rig = default_rig()
+    basis = rig.basis.copy()
+    basis[[INDEX[n] for n in expression_shapes()]] *= rig_gain
+    return VirtualFace(rig.neutral, basis, {**rig.meta, "expression_gain": rig_gain})
+
+
+def template_poses(templates: str = "shipped") -> dict[tuple[str, str], np.ndarray]:
+    """(emotion, pose) -> the (33,) coefficients drawn: the template, plus the vowel when
+    speaking, clipped to the rig's [0, 1]."""
+    from services.audio2bs.groundtruth import FACS_TEMPLATES, template_vector, viseme_vector
+
+    table = {"shipped": None, "facs": FACS_TEMPLATES}[templates]
     mouth = viseme_vector(SPEAKING_VISEME)
     out = {}
     for emotion in SHOWN:
-        t = template_vector(emotion)
+        t = template_vector(emotion, table)
         for pose in POSES:
-            c = np.clip(t + (mouth if pose == "speaking" else 0.0), 0.0, 1.0)
-            out[(emotion, pose)] = (c * gain).astype(np.float32)
+            c = t + (mouth if pose == "speaking" else 0.0)
+            out[(emotion, pose)] = np.clip(c, 0.0, 1.0).astype(np.float32)
     return out
 
 
@@ -96,7 +116,7 @@ def _picture(path: Path, frames: dict, figures: dict) -> None:
     bottom = np.vstack([bottom, np.zeros((top.shape[0] - bottom.shape[0], *grid.shape[1:]),
                                          grid.dtype)])
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.hstack([top, bottom]))
+    cv2.imwrite(str(path), np.hstack([top, bottom]), [cv2.IMWRITE_JPEG_QUALITY, 80])
 
 
 def run(args) -> int:
@@ -107,8 +127,9 @@ def run(args) -> int:
     if reason:
         print(f"morpheus eval templates: {reason}", file=sys.stderr)
         return 2
-    poses = template_poses(args.rig_gain)
+    poses = template_poses(args.templates)
     face = PhotoVirtualFace()
+    face.rig = scaled_rig(args.rig_gain)
     frames = {k: face.render(c) for k, c in poses.items()}
     readings = dict(zip(frames, read_expressions(list(frames.values()))))
     figures = score(readings)
@@ -118,7 +139,7 @@ def run(args) -> int:
                           f"{figures['read'][emotion][pose]['p']:.2f}" for pose in POSES)
         print(f"{emotion:>9}: {cells}")
     print(f"picture: {args.out}")
-    print(json.dumps({"rig_gain": args.rig_gain, **figures}))
+    print(json.dumps({"templates": args.templates, "rig_gain": args.rig_gain, **figures}))
     return 0
 
 

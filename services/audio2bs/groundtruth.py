@@ -110,18 +110,43 @@ def _vector(targets: dict[str, float]) -> np.ndarray:
     return v
 
 
-# Emotion expression templates at intensity 1: FACS prototypes (Ekman & Friesen's EMFACS), each
-# action unit as the ARKit blendshapes that make it on the rig:
+# Emotion expression templates at intensity 1 (brows, eyelids, cheeks, nose, mouth corners).
+TEMPLATES: dict[str, dict[str, float]] = {
+    "neutral": {},
+    "happy": {"cheekSquintLeft": 0.5, "cheekSquintRight": 0.5, "mouthSmileLeft": 0.7,
+              "mouthSmileRight": 0.7, "eyeSquintLeft": 0.3, "eyeSquintRight": 0.3,
+              "browOuterUpLeft": 0.1, "browOuterUpRight": 0.1},
+    "angry": {"browDownLeft": 0.8, "browDownRight": 0.8, "eyeSquintLeft": 0.4,
+              "eyeSquintRight": 0.4, "noseSneerLeft": 0.35, "noseSneerRight": 0.35,
+              "mouthPressLeft": 0.25, "mouthPressRight": 0.25, "mouthFrownLeft": 0.2,
+              "mouthFrownRight": 0.2},
+    "sad": {"browInnerUp": 0.7, "mouthFrownLeft": 0.6, "mouthFrownRight": 0.6,
+            "eyeBlinkLeft": 0.25, "eyeBlinkRight": 0.25, "mouthPressLeft": 0.15,
+            "mouthPressRight": 0.15},
+    "fear": {"browInnerUp": 0.7, "browOuterUpLeft": 0.5, "browOuterUpRight": 0.5,
+             "eyeWideLeft": 0.7, "eyeWideRight": 0.7, "mouthStretchLeft": 0.45,
+             "mouthStretchRight": 0.45},
+    "disgust": {"noseSneerLeft": 0.7, "noseSneerRight": 0.7, "browDownLeft": 0.4,
+                "browDownRight": 0.4, "mouthUpperUpLeft": 0.45, "mouthUpperUpRight": 0.45,
+                "cheekSquintLeft": 0.3, "cheekSquintRight": 0.3, "mouthFrownLeft": 0.3,
+                "mouthFrownRight": 0.3, "eyeSquintLeft": 0.3, "eyeSquintRight": 0.3},
+    "surprise": {"browInnerUp": 0.8, "browOuterUpLeft": 0.8, "browOuterUpRight": 0.8,
+                 "eyeWideLeft": 0.8, "eyeWideRight": 0.8, "jawOpen": 0.12, "mouthFunnel": 0.1},
+}
+# A proposal, not trained on (docs/expressions.md, "Templates"): the templates as FACS prototypes
+# (Ekman & Friesen's EMFACS), each action unit as the ARKit blendshapes that make it on the rig:
 #   AU1 inner brow raiser = browInnerUp; AU2 outer brow raiser = browOuterUp; AU4 brow lowerer =
 #   browDown; AU5 upper lid raiser = eyeWide; AU6 cheek raiser = cheekSquint (+ a little
 #   eyeSquint); AU7 lid tightener = eyeSquint; AU9 nose wrinkler = noseSneer (it also lowers the
 #   inner brow and lifts the cheek); AU10 upper lip raiser = mouthUpperUp; AU12 lip corner puller
 #   = mouthSmile; AU15 lip corner depressor = mouthFrown; AU20 lip stretcher = mouthStretch;
 #   AU23/24 lip tightener / presser = mouthPress; AU26 jaw drop = jawOpen.
-# Amplitudes were chosen with an expression classifier trained on human faces reading the rig's
-# face (docs/expressions.md, "Templates"): at these values happy, fear and disgust read as asked
-# on the still face and while speaking; angry reads neutral or sad whatever its amplitude.
-TEMPLATES: dict[str, dict[str, float]] = {
+# With the rig's expression shapes 1.5x as large, an expression classifier trained on human faces
+# reads happy, fear and disgust as asked, still and speaking (`morpheus eval templates --templates
+# facs --rig-gain 1.5`); angry reads neutral or disgust at every amplitude tried. A model trained on
+# them (with that rig) closed the lips on 16 % of /p b m/ against 30 % and lost most of the DTW
+# gain, so the corpus still uses TEMPLATES above.
+FACS_TEMPLATES: dict[str, dict[str, float]] = {
     "neutral": {},
     # AU6 + AU12
     "happy": {"cheekSquintLeft": 0.8, "cheekSquintRight": 0.8, "mouthSmileLeft": 0.9,
@@ -160,14 +185,18 @@ ACCENTS: dict[str, dict[str, float]] = {
 # How strongly each emotion articulates (jaw and lip amplitude).
 ARTICULATION = {"neutral": 1.0, "happy": 1.1, "angry": 1.2, "sad": 0.75, "fear": 0.9,
                 "disgust": 0.85, "surprise": 1.15}
-assert set(TEMPLATES) == set(EMOTIONS) == set(ACCENTS) == set(ARTICULATION)
+assert set(TEMPLATES) == set(FACS_TEMPLATES) == set(EMOTIONS) == set(ACCENTS) == set(ARTICULATION)
 _TEMPLATE_V = {e: _vector(t) for e, t in TEMPLATES.items()}
 
-def template_vector(emotion: str) -> np.ndarray:
-    """(33,) the emotion's expression template at intensity 1 (a copy)."""
-    if emotion not in TEMPLATES:
+
+def template_vector(emotion: str, templates: dict[str, dict[str, float]] | None = None
+                    ) -> np.ndarray:
+    """(33,) the emotion's expression template at intensity 1: the ground truth's (TEMPLATES),
+    or that of another table such as FACS_TEMPLATES."""
+    table = TEMPLATES if templates is None else templates
+    if emotion not in table:
         raise ValueError(f"unknown emotion {emotion!r}; one of {EMOTIONS}")
-    return _TEMPLATE_V[emotion].copy()
+    return _vector(table[emotion])
 
 
 def viseme_vector(viseme: str) -> np.ndarray:

@@ -425,11 +425,11 @@ DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
 
 
 def default_model_config() -> ModelConfig:
-    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size, its
-    output stretched by a margin of 0.1 (a fine-tune with it: the jaw's rest on real speech 0.080
-    -> 0.058, `real_corr_gt` 0.688 -> 0.703; models/audio2bs/README.md). The dataclass's own
-    default stays 0 because checkpoints from before the field decode with it."""
-    return ModelConfig(output_margin=0.1)
+    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size. Its
+    output margin stays 0: a margin of 0.1 helped a fine-tune on real speech, but trained from
+    scratch (on the FACS templates proposed 22 Dec) it closed the lips on 7 % of /p b m/ where the
+    same training without it closed 16 % (models/audio2bs/README.md)."""
+    return ModelConfig()
 
 
 # -- building, checkpoints --------------------------------------------------------------------

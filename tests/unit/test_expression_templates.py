@@ -1,14 +1,20 @@
-"""The emotion templates (the ground truth audio2bs learns) are FACS prototypes, and on the rig's
-virtual face the independent classifier reads them as the emotion asked (`morpheus eval
-templates`)."""
+"""The proposed emotion templates are FACS prototypes, and on the rig's virtual face (its
+expression shapes 1.5x) the independent classifier reads them as the emotion asked; the shipped
+ones it reads only in part (`morpheus eval templates`)."""
 import numpy as np
 import pytest
 
 from morpheus.expressions.classifier import missing_reason, read_expressions
-from morpheus.expressions.templates import POSES, score, template_poses
-from services.audio2bs.groundtruth import TEMPLATES, template_vector, viseme_vector
+from morpheus.expressions.templates import (
+    POSES,
+    expression_shapes,
+    scaled_rig,
+    score,
+    template_poses,
+)
+from services.audio2bs.groundtruth import FACS_TEMPLATES, template_vector, viseme_vector
 from shared.blendshapes import INDEX
-from shared.virtual_face import EXPRESSION_SHAPES
+from shared.virtual_face import default_rig
 
 # Each prototype's action units as blendshapes (groundtruth.py's table): all must be active.
 PROTOTYPES = {
@@ -25,44 +31,53 @@ PROTOTYPES = {
 def _active(emotion: str, prefix: str) -> bool:
     names = [n for n in INDEX if n == prefix or (n.startswith(prefix) and n[len(prefix):] in
                                                   ("Left", "Right"))]
-    return all(TEMPLATES[emotion].get(n, 0.0) >= 0.3 for n in names) and bool(names)
+    return all(FACS_TEMPLATES[emotion].get(n, 0.0) >= 0.3 for n in names) and bool(names)
 
 
 @pytest.mark.parametrize("emotion", sorted(PROTOTYPES))
 def test_each_template_carries_every_action_unit_of_its_facs_prototype(emotion):
     missing = [au for au in PROTOTYPES[emotion] if not _active(emotion, au)]
     assert not missing, f"{emotion} lacks {missing}"
-    assert template_vector("neutral").sum() == 0.0
+    assert template_vector("neutral", FACS_TEMPLATES).sum() == 0.0
 
 
 def test_the_speaking_pose_adds_the_vowel_and_the_rig_gain_scales_only_expression_shapes():
-    full, third = template_poses(1.0), template_poses(1 / 3)
-    fear_still, fear_speaking = full[("fear", "still")], full[("fear", "speaking")]
-    assert np.allclose(fear_still, template_vector("fear"))
-    assert fear_speaking[INDEX["jawOpen"]] == pytest.approx(
-        template_vector("fear")[INDEX["jawOpen"]] + viseme_vector("@")[INDEX["jawOpen"]])
-    expr = [INDEX[n] for n in EXPRESSION_SHAPES]
+    facs = template_poses("facs")
+    fear = template_vector("fear", FACS_TEMPLATES)
+    assert np.allclose(facs[("fear", "still")], fear)
+    assert facs[("fear", "speaking")][INDEX["jawOpen"]] == pytest.approx(
+        fear[INDEX["jawOpen"]] + viseme_vector("@")[INDEX["jawOpen"]])
+    assert np.allclose(template_poses()[("happy", "still")], template_vector("happy"))
+    rig, big = default_rig(), scaled_rig(1.5)
+    expr = [INDEX[n] for n in expression_shapes()]
     speech = [i for i in range(33) if i not in expr]
-    assert np.allclose(third[("fear", "speaking")][expr], fear_speaking[expr] / 3)
-    assert np.allclose(third[("fear", "speaking")][speech], fear_speaking[speech])
+    assert "browDownLeft" in expression_shapes() and "jawOpen" not in expression_shapes()
+    assert np.allclose(big.basis[expr], 1.5 * rig.basis[expr])
+    assert np.array_equal(big.basis[speech], rig.basis[speech])
     with pytest.raises(ValueError, match="rig-gain"):
-        template_poses(1.5)
+        scaled_rig(0.0)
 
 
 @pytest.mark.skipif(missing_reason() is not None, reason=str(missing_reason()))
-def test_the_classifier_reads_happy_fear_and_disgust_templates_on_the_virtual_face():
+def test_the_classifier_reads_the_facs_templates_on_a_stronger_rig_and_not_the_shipped_fear():
     from morpheus.perform.virtual_render import PhotoVirtualFace
 
-    poses = {k: c for k, c in template_poses().items()
-             if k[0] in ("neutral", "happy", "fear", "disgust")}
     face = PhotoVirtualFace()
-    frames = {k: face.render(c) for k, c in poses.items()}
+    keep = ("neutral", "happy", "fear", "disgust")
+    frames = {}
+    face.rig = scaled_rig(1.5)
+    for (emotion, pose), c in template_poses("facs").items():
+        if emotion in keep:
+            frames[("facs", emotion, pose)] = face.render(c)
+    face.rig = default_rig()
+    frames[("shipped", "fear", "still")] = face.render(template_poses()[("fear", "still")])
     readings = dict(zip(frames, read_expressions(list(frames.values()))))
     got = {k: (r.label, round(r.probs[r.label], 2)) for k, r in readings.items()}
     for emotion in ("happy", "fear", "disgust"):
         for pose in POSES:
-            assert got[(emotion, pose)][0] == emotion, got
-    assert got[("neutral", "still")][0] == "neutral", got
+            assert got[("facs", emotion, pose)][0] == emotion, got
+    assert got[("facs", "neutral", "still")][0] == "neutral", got
+    assert got[("shipped", "fear", "still")][0] != "fear", got  # what the proposal is for
 
 
 def test_template_scores_count_the_four_emotions_in_both_poses():
