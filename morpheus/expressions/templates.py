@@ -24,8 +24,12 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from morpheus.expressions.classifier import Reading
 
 FOUR = ("happy", "angry", "disgust", "fear")
 SHOWN = ("neutral", *FOUR, "sad", "surprise")
@@ -81,7 +85,7 @@ def template_poses(templates: str = "shipped") -> dict[tuple[str, str], np.ndarr
     return out
 
 
-def score(readings: dict[tuple[str, str], "Reading"]) -> dict:  # noqa: F821
+def score(readings: dict[tuple[str, str], Reading]) -> dict:
     """The figures from the classifier's readings of `template_poses`."""
     read = {}
     for (emotion, pose), r in readings.items():
