@@ -28,10 +28,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from morpheus.expressions.evaluate import FOUR, frame_labels
+
 if TYPE_CHECKING:
     from morpheus.expressions.classifier import Reading
 
-FOUR = ("happy", "angry", "disgust", "fear")
 SHOWN = ("neutral", *FOUR, "sad", "surprise")
 POSES = ("still", "speaking")
 SPEAKING_VISEME = "@"  # a mid vowel: jaw 0.28, lower lip 0.1
@@ -88,8 +89,8 @@ def template_poses(templates: str = "shipped") -> dict[tuple[str, str], np.ndarr
 def score(readings: dict[tuple[str, str], Reading]) -> dict:
     """The figures from the classifier's readings of `template_poses`."""
     read = {}
-    for (emotion, pose), r in readings.items():
-        label = r.label if r.face else "no_face"
+    labels = frame_labels(list(readings.values()))
+    for ((emotion, pose), r), label in zip(readings.items(), labels):
         p = float(r.probs[label]) if r.face else 0.0
         read.setdefault(emotion, {})[pose] = {"label": label, "p": round(p, 3)}
     hits = [read[e][pose]["label"] == e for e in FOUR for pose in POSES]
@@ -132,8 +133,7 @@ def run(args) -> int:
         print(f"morpheus eval templates: {reason}", file=sys.stderr)
         return 2
     poses = template_poses(args.templates)
-    face = PhotoVirtualFace()
-    face.rig = scaled_rig(args.rig_gain)
+    face = PhotoVirtualFace(rig=scaled_rig(args.rig_gain))
     frames = {k: face.render(c) for k, c in poses.items()}
     readings = dict(zip(frames, read_expressions(list(frames.values()))))
     figures = score(readings)

@@ -30,8 +30,9 @@ class PhotoVirtualFace:
     on the photograph of the rig's neutral."""
 
     def __init__(self, size: int = 480, shading: float = 1.0, folds: float = 1.0,
-                 hold: float = HOLD, rigid_eyes: bool = False):
-        """`rigid_eyes`: still eyeballs under the moving lids (TwinCamera); off, the eye follows
+                 hold: float = HOLD, rigid_eyes: bool = False, rig=None):
+        """`rig`: the virtual face drawn (default_rig(); another over the same neutral, such as
+        `morpheus eval templates`' scaled one). `rigid_eyes`: still eyeballs under the moving lids (TwinCamera); off, the eye follows
         the warp as on the twin: on one recording the classifier read the virtual half 0.27 with
         them against 0.34 without (docs/expressions.md)."""
         from services.inverse.retarget import similarity
@@ -40,7 +41,7 @@ class PhotoVirtualFace:
         from twin.camera import TwinCamera, rest_face
         from twin.face import HEAD_IPD_MM
 
-        self.rig = default_rig()
+        self.rig = default_rig() if rig is None else rig
         image, rest_px = rest_face("hopper", size)
         mm_per_px = HEAD_IPD_MM / interpupillary_px(rest_px[:, :2])
         scale, rot, _ = similarity(self.rig.neutral[:, :2], rest_px[:, :2] * mm_per_px)

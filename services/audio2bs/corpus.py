@@ -546,14 +546,13 @@ def load_split(path: Path) -> Split:
 def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True) -> dict[str, Path]:
     """The corpus's split files in `folder`, built there first when missing (or `rebuild`)."""
     paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
-    if rebuild or not all(p.exists() for p in paths.values()):
-        return build_corpus(folder, CorpusConfig(), progress=progress)
-    built_with = stale_ground_truth(folder)
-    if built_with is not None:
+    if not rebuild and all(p.exists() for p in paths.values()):
+        stale = stale_ground_truth(folder)
+        if stale is None:
+            return paths
         log.warning("corpus %s: its ground truth was made with other tables (%s, now %s): "
-                    "rebuilding it", folder, built_with, definition_hash())
-        return build_corpus(folder, CorpusConfig(), progress=progress)
-    return paths
+                    "rebuilding it", folder, stale, definition_hash())
+    return build_corpus(folder, CorpusConfig(), progress=progress)
 
 
 def stale_ground_truth(folder: Path) -> str | None:

@@ -13,6 +13,8 @@ that hears the audio can in principle recover all of it.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -207,9 +209,6 @@ def viseme_vector(viseme: str) -> np.ndarray:
 def definition_hash() -> str:
     """A fingerprint of the tables the ground truth is made from: a corpus built with other
     tables is stale (corpus.ensure_corpus rebuilds it rather than train on the old truth)."""
-    import hashlib
-    import json
-
     tables = [VISEMES, DOMINANCE, _LOW_DOMINANCE, TEMPLATES, ACCENTS, ARTICULATION]
     return hashlib.sha256(json.dumps(tables, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -62,15 +62,11 @@ def test_the_speaking_pose_adds_the_vowel_and_the_rig_gain_scales_only_expressio
 def test_the_classifier_reads_the_facs_templates_on_a_stronger_rig_and_not_the_shipped_fear():
     from morpheus.perform.virtual_render import PhotoVirtualFace
 
-    face = PhotoVirtualFace()
+    stronger, shipped = PhotoVirtualFace(rig=scaled_rig(1.5)), PhotoVirtualFace()
     keep = ("neutral", "happy", "fear", "disgust")
-    frames = {}
-    face.rig = scaled_rig(1.5)
-    for (emotion, pose), c in template_poses("facs").items():
-        if emotion in keep:
-            frames[("facs", emotion, pose)] = face.render(c)
-    face.rig = default_rig()
-    frames[("shipped", "fear", "still")] = face.render(template_poses()[("fear", "still")])
+    frames = {("facs", emotion, pose): stronger.render(c)
+              for (emotion, pose), c in template_poses("facs").items() if emotion in keep}
+    frames[("shipped", "fear", "still")] = shipped.render(template_poses()[("fear", "still")])
     readings = dict(zip(frames, read_expressions(list(frames.values()))))
     got = {k: (r.label, round(r.probs[r.label], 2)) for k, r in readings.items()}
     for emotion in ("happy", "fear", "disgust"):
