@@ -120,7 +120,12 @@ class CorpusConfig:
     real_speech: bool = True
     real_speech_cache: str = ""  # where they were fetched ("": realspeech.DEFAULT_CACHE)
     seed: int = 0
-    workers: int = 2  # processes (the machine has 2 cores)
+    workers: int = 2  # processes (the machine has 2 cores); 0: in this process (debugging)
+    # Utterances per worker process. libespeak-ng's output depends on what the process
+    # synthesized before (the waveform shifts by a few samples, phoneme times by up to 1 ms; not
+    # reset by espeak_Terminate/Initialize), so each chunk gets a fresh process: a build is then
+    # bit-identical to any other with the same config, whatever `workers` is.
+    chunk: int = 64
 
     def __post_init__(self):
         if self.train_sentences < 1 or self.test_sentences < 1:
@@ -135,6 +140,8 @@ class CorpusConfig:
             raise ValueError(f"intensity_range {self.intensity_range} must satisfy 0<=lo<=hi<=1")
         if not 0 <= self.augment <= 1:
             raise ValueError(f"augment {self.augment} is a probability: in [0, 1]")
+        if self.workers < 0 or self.chunk < 1:
+            raise ValueError(f"workers {self.workers} must be >= 0 and chunk {self.chunk} >= 1")
 
 
 @dataclass(frozen=True)
@@ -416,17 +423,19 @@ def pack(items: list[Item], rendered: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
-def parallel_map(fn, args: list, workers: int):
-    """fn over args in `workers` spawned processes, results in order. A worker that dies (a
-    crash in a native library) raises RuntimeError: an executor, not mp.Pool, because a Pool
-    silently respawns a dead worker and waits for its lost task forever."""
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+def parallel_map(fn, args: list, workers: int, fresh: bool = False):
+    """fn over args in `workers` spawned processes, results in order; `fresh`: each task in a
+    process of its own (nothing left from an earlier task). A worker that dies (a crash in a
+    native library) raises RuntimeError: an executor, not mp.Pool, because a Pool silently
+    respawns a dead worker and waits for its lost task forever."""
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             max_tasks_per_child=1 if fresh else None) as pool:
         try:
             yield from pool.map(fn, args)
         except BrokenProcessPool as e:
             raise RuntimeError(
                 "a corpus worker process died (a crash in espeak-ng, librosa or numba); build "
-                "with CorpusConfig(workers=1) to see where, and if it is in librosa.yin delete "
+                "with CorpusConfig(workers=0) to see where, and if it is in librosa.yin delete "
                 "the *.nbi/*.nbc files under site-packages/librosa and run "
                 "`python -m services.audio2bs.jit_cache`") from e
 
@@ -441,16 +450,16 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
     paths = {}
     for split, items in plan(cfg).items():
         keep = split == "test"
-        chunks = [items[i:i + 64] for i in range(0, len(items), 64)]
+        chunks = [items[i:i + cfg.chunk] for i in range(0, len(items), cfg.chunk)]
         rendered: list[dict] = []
         bar = tqdm(total=len(items), desc=f"corpus {split}", disable=not progress, unit="utt")
-        if cfg.workers > 1 and len(chunks) > 1:
+        if cfg.workers:
             jit_cache.warm()  # compiled here once: workers compiling together corrupt the cache
             for res in parallel_map(_render_many, [(c, keep, cfg.augmentation) for c in chunks],
-                                    cfg.workers):
+                                    min(cfg.workers, len(chunks)), fresh=True):
                 rendered.extend(res)
                 bar.update(len(res))
-        else:
+        else:  # in this process: what it synthesized before shifts the audio (see `chunk`)
             for c in chunks:
                 rendered.extend(_render_many((c, keep, cfg.augmentation)))
                 bar.update(len(c))

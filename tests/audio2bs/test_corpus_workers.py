@@ -19,5 +19,5 @@ def test_parallel_map_returns_results_in_order():
 
 @pytest.mark.timeout(120)
 def test_a_worker_that_dies_raises_with_what_to_do_instead_of_hanging():
-    with pytest.raises(RuntimeError, match="worker process died.*workers=1"):
+    with pytest.raises(RuntimeError, match="worker process died.*workers=0"):
         list(parallel_map(_square_or_crash, [0, 1, 2, 3, 4], workers=2))
