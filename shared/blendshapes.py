@@ -45,6 +45,12 @@ FROM_ARKIT = np.array([ARKIT_INDEX[n] for n in BLENDSHAPES], dtype=np.int64)
 # Face regions of the coefficients (for per-region reports and emotion templates).
 UPPER_FACE = tuple(n for n in BLENDSHAPES if n.startswith(("brow", "eye")))
 LOWER_FACE = tuple(n for n in BLENDSHAPES if n not in UPPER_FACE)
+# The shapes of expression rather than of speech (the emotion templates' action units): brows,
+# lid raise, cheek raise, sneer and the mouth corners; not the jaw, lids closing, or the lips'
+# speech shapes (close, funnel, pucker, lower down).
+EXPRESSION_SHAPES = tuple(n for n in BLENDSHAPES if n.startswith((
+    "browDown", "browInnerUp", "browOuterUp", "eyeWide", "cheekSquint", "noseSneer", "mouthSmile",
+    "mouthFrown", "mouthStretch", "mouthPress", "mouthUpperUp")))
 
 
 def from_arkit(frames52: np.ndarray, names: list[str] | tuple[str, ...] = ARKIT_52) -> np.ndarray:

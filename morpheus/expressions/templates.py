@@ -36,10 +36,7 @@ if TYPE_CHECKING:
 SHOWN = ("neutral", *FOUR, "sad", "surprise")
 POSES = ("still", "speaking")
 SPEAKING_VISEME = "@"  # a mid vowel: jaw 0.28, lower lip 0.1
-# The shapes of expression rather than of speech: what --rig-gain scales.
-EXPRESSION_PREFIXES = ("browDown", "browInnerUp", "browOuterUp", "eyeWide", "cheekSquint",
-                       "noseSneer", "mouthSmile", "mouthFrown", "mouthStretch", "mouthPress",
-                       "mouthUpperUp")
+
 
 
 def add_arguments(p) -> None:
@@ -51,22 +48,16 @@ def add_arguments(p) -> None:
                    help="the picture: each emotion still and speaking, with what was read")
 
 
-def expression_shapes() -> tuple[str, ...]:
-    from shared.blendshapes import BLENDSHAPES
-
-    return tuple(n for n in BLENDSHAPES if n.startswith(EXPRESSION_PREFIXES))
-
-
 def scaled_rig(rig_gain: float):
     """The default rig with its expression shapes' displacement fields times `rig_gain`."""
-    from shared.blendshapes import INDEX
+    from shared.blendshapes import EXPRESSION_SHAPES, INDEX
     from shared.virtual_face import VirtualFace, default_rig
 
     if not 0.0 < rig_gain <= 3.0:
         raise ValueError(f"--rig-gain {rig_gain} must be in (0, 3]")
     rig = default_rig()
     basis = rig.basis.copy()
-    basis[[INDEX[n] for n in expression_shapes()]] *= rig_gain
+    basis[[INDEX[n] for n in EXPRESSION_SHAPES]] *= rig_gain
     return VirtualFace(rig.neutral, basis, {**rig.meta, "expression_gain": rig_gain})
 
 

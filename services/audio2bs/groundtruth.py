@@ -147,7 +147,8 @@ TEMPLATES: dict[str, dict[str, float]] = {
 # reads happy, fear and disgust as asked, still and speaking (`morpheus eval templates --templates
 # facs --rig-gain 1.5`); angry reads neutral or disgust at every amplitude tried. A model trained on
 # them (with that rig) closed the lips on 16 % of /p b m/ against 30 % and lost most of the DTW
-# gain, so the corpus still uses TEMPLATES above.
+# gain; without angry's strong press and the jaw drop, 22 %, DTW 3.4 % below no-DTW and the real
+# recordings' fit down too (models/audio2bs/README.md), so the corpus still uses TEMPLATES above.
 FACS_TEMPLATES: dict[str, dict[str, float]] = {
     "neutral": {},
     # AU6 + AU12

@@ -7,13 +7,12 @@ import pytest
 from morpheus.expressions.classifier import missing_reason, read_expressions
 from morpheus.expressions.templates import (
     POSES,
-    expression_shapes,
     scaled_rig,
     score,
     template_poses,
 )
 from services.audio2bs.groundtruth import FACS_TEMPLATES, template_vector, viseme_vector
-from shared.blendshapes import INDEX
+from shared.blendshapes import EXPRESSION_SHAPES, INDEX
 from shared.virtual_face import default_rig
 
 # Each prototype's action units as blendshapes (groundtruth.py's table): all must be active.
@@ -49,9 +48,9 @@ def test_the_speaking_pose_adds_the_vowel_and_the_rig_gain_scales_only_expressio
         fear[INDEX["jawOpen"]] + viseme_vector("@")[INDEX["jawOpen"]])
     assert np.allclose(template_poses()[("happy", "still")], template_vector("happy"))
     rig, big = default_rig(), scaled_rig(1.5)
-    expr = [INDEX[n] for n in expression_shapes()]
+    expr = [INDEX[n] for n in EXPRESSION_SHAPES]
     speech = [i for i in range(33) if i not in expr]
-    assert "browDownLeft" in expression_shapes() and "jawOpen" not in expression_shapes()
+    assert "browDownLeft" in EXPRESSION_SHAPES and "jawOpen" not in EXPRESSION_SHAPES
     assert np.allclose(big.basis[expr], 1.5 * rig.basis[expr])
     assert np.array_equal(big.basis[speech], rig.basis[speech])
     with pytest.raises(ValueError, match="rig-gain"):
