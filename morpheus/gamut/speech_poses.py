@@ -113,9 +113,9 @@ def train(args) -> int:
     from services.inverse.retarget import Retargeter
     from services.inverse.selfmodel import checkpoint_meta, evaluate, train_selfmodel
     from services.inverse.solvers import reachable_pairs, train_inverse
-    from services.inverse.train_cli import REACHABLE_SHARE
     from shared.babble_dataset import BabbleDataset
     from shared.checkpoints import dataset_for
+    from shared.config import load_config, parse_sets
     from shared.robot_spec import load_spec
     from shared.virtual_face import default_rig
 
@@ -136,9 +136,10 @@ def train(args) -> int:
     rt = Retargeter(default_rig(), sm.neutral_mm.numpy())
     tr = joined.split(cfg.holdout, cfg.seed)[0]  # the self-model's training rows
     reach = reachable_pairs(sm, rt, tr.commands, tr.landmarks_mm - sm.neutral_mm.numpy())
-    net, irep = train_inverse(sm, rt, spec, spec.start_norm(spec.expression_ids),
-                              InverseTrainConfig(), progress=False, reachable=reach,
-                              reachable_share=REACHABLE_SHARE)
+    icfg = load_config(InverseTrainConfig, overrides=parse_sets(args.set))
+    net, irep = train_inverse(sm, rt, spec, spec.start_norm(spec.expression_ids), icfg,
+                              progress=False, reachable=reach,
+                              reachable_share=args.reachable_share)
     net.save(args.out / "inverse.pt", {"spec_hash": spec.spec_hash, "robot_id": spec.robot_id,
                                        "selfmodel": str(args.out / "selfmodel.pt"),
                                        "selfmodel_heldout_mm": rep["heldout_mm"]["all"],
@@ -149,6 +150,8 @@ def train(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from services.inverse.train_cli import REACHABLE_SHARE
+
     p = argparse.ArgumentParser(prog="python -m morpheus.gamut.speech_poses",
                                 description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -165,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--extra", type=Path, required=True, help="the collected speech poses (.npz)")
     t.add_argument("--out", type=Path, required=True, help="folder for selfmodel.pt, inverse.pt")
     t.add_argument("--robot", default=None, help="robot spec TOML")
+    t.add_argument("--reachable-share", type=float, default=REACHABLE_SHARE,
+                   help=f"share of each inverse batch asking for poses the head made "
+                        f"({REACHABLE_SHARE})")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="inverse training setting (InverseTrainConfig: steps, imagined_poses, "
+                        "imagined_share, ...)")
     args = p.parse_args(argv)
     return collect(args) if args.what == "collect" else train(args)
 

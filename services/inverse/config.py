@@ -107,11 +107,19 @@ class InverseTrainConfig:
     """`morpheus train inverse`: blendshapes -> commands, trained through the frozen self-model."""
     hidden: int = 256  # width of the amortized network
     layers: int = 2  # hidden layers; a shallow net keeps one frame well under 1 ms
-    steps: int = 4000  # optimisation steps on freshly sampled coefficient vectors
+    steps: int = 8000  # optimisation steps (4000 before imagined babbling: see imagined_poses)
     batch: int = 256  # sampled coefficient vectors per step
     lr: float = 2e-3  # Adam
     active: float = 0.25  # probability that a blendshape is active in a sampled vector
     smooth_prior: float = 0.0  # L2 pull towards the neutral pose (0: off)
+    # Imagined babbling: this many poses of a fresh babbling plan, their landmarks predicted by
+    # the frozen self-model, added to the reachable rows (with `reachable_share`). The network
+    # fits its own training rows no better than held-out ones (0.365 / 0.367 mm through the
+    # self-model), so it lacks examples, not capacity (512 x 3 did worse). Held-out reachable
+    # poses through the self-model: 0.365 mm without, 0.295 with 20,000 (4000 steps), 0.268 with
+    # 60,000 and 8000 steps; blendshape asks 0.828 / 0.832 / 0.821 (models/morpheus/README.md).
+    imagined_poses: int = 60_000
+    imagined_share: float = 0.2  # of each batch, beside the real reachable rows' share
     gain: float = 1.0  # retargeting gain used while training (keep equal to the service's)
     seed: int = 0
     threads: int = 1  # see SelfModelTrainConfig.threads
@@ -121,3 +129,6 @@ class InverseTrainConfig:
             raise ValueError("hidden >= 8, layers >= 1, steps >= 1 and batch >= 1 are needed")
         if not 0 < self.active <= 1:
             raise ValueError(f"active {self.active} must be in (0, 1]")
+        if self.imagined_poses < 0 or not 0 <= self.imagined_share < 1:
+            raise ValueError(f"imagined_poses {self.imagined_poses} must be >= 0 (0: off) and "
+                             f"imagined_share {self.imagined_share} in [0, 1)")

@@ -158,6 +158,20 @@ def reachable_pairs(selfmodel: SelfModel, retarget: Retargeter, commands: np.nda
     return torch.as_tensor(coeffs, dtype=torch.float32), target
 
 
+def imagined_pairs(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec, n: int,
+                   seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`reachable_pairs` for poses the head was never shown: `n` commands of a babbling plan
+    (the distribution the self-model was trained on, another seed), their landmarks as the
+    self-model predicts them, and the blendshape coefficients that best explain those."""
+    from shared.babble_plan import make_plan
+
+    commands = torch.as_tensor(make_plan(spec, n, seed=seed).commands, dtype=torch.float32)
+    with torch.no_grad():
+        target = freeze(selfmodel)(commands)  # (n, 468, 2) mm from the robot neutral
+    coeffs = fit_coeffs_batch(retarget, target.numpy())
+    return torch.as_tensor(coeffs, dtype=torch.float32), target
+
+
 def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
                   u_neutral: np.ndarray, cfg: InverseTrainConfig,
                   progress: bool = True, device: str | torch.device | None = "cpu",
@@ -176,6 +190,9 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
 
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
+    if reachable_share + (cfg.imagined_share if cfg.imagined_poses else 0.0) >= 1.0:
+        raise ValueError(f"reachable_share {reachable_share} + imagined_share "
+                         f"{cfg.imagined_share} leave no sampled blendshape rows; keep them < 1")
     dev = resolve_device(device)
     sm = freeze(selfmodel).to(dev)
     net = InverseNet(spec.expression_ids, cfg.hidden, cfg.layers, u_neutral).to(dev)
@@ -183,9 +200,16 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
     gen = torch.Generator().manual_seed(cfg.seed)
     u_n = torch.as_tensor(u_neutral, dtype=torch.float32, device=dev)
     basis = retarget.displacement_t(torch.eye(NUM_BLENDSHAPES)).to(dev)  # (33, 468, 2)
-    n_reach = 0 if reachable is None else int(round(cfg.batch * reachable_share))
-    if n_reach:
-        reach_c, reach_y = (t.to(dev) for t in reachable)
+    # Row pools besides the sampled blendshapes, each with its fixed number of rows per batch:
+    # the imagined poses have their own share, so however many there are they do not dilute
+    # the real ones (the speech poses among them are what the loop needs).
+    pools = []
+    if reachable is not None and reachable_share > 0:
+        pools.append((*(t.to(dev) for t in reachable), int(round(cfg.batch * reachable_share))))
+    if cfg.imagined_poses and cfg.imagined_share > 0:
+        imagined = imagined_pairs(selfmodel, retarget, spec, cfg.imagined_poses, cfg.seed + 1)
+        pools.append((*(t.to(dev) for t in imagined), int(round(cfg.batch * cfg.imagined_share))))
+    n_sampled = cfg.batch - sum(n for *_, n in pools)
     with torch.no_grad():  # targets sit on the self-model's own rest face (see InverseCore)
         rest = sm(u_n.view(1, -1))  # (1, 468, 2)
     curve = {"step": [], "l1_mm": []}
@@ -195,11 +219,11 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
     for step in bar:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, cfg.steps, cfg.lr)
-        c = sample_coeffs(cfg.batch - n_reach, cfg.active, gen).to(dev)
+        c = sample_coeffs(n_sampled, cfg.active, gen).to(dev)
         target = rest + torch.einsum("bk,kld->bld", c, basis)  # (B, 468, 2)
-        if n_reach:
-            pick = torch.randint(0, len(reach_c), (n_reach,), generator=gen).to(dev)
-            c, target = torch.cat([c, reach_c[pick]]), torch.cat([target, reach_y[pick]])
+        for pool_c, pool_y, n in pools:
+            pick = torch.randint(0, len(pool_c), (n,), generator=gen).to(dev)
+            c, target = torch.cat([c, pool_c[pick]]), torch.cat([target, pool_y[pick]])
         u = net(c)
         loss = (sm(u) - target).abs().mean()
         if cfg.smooth_prior > 0:
@@ -215,7 +239,11 @@ def train_inverse(selfmodel: SelfModel, retarget: Retargeter, spec: RobotSpec,
     net.cpu().eval()
     sm.cpu()
     report = {"final_l1_mm": run, "device": str(dev), "n_reachable": 0 if reachable is None
-              else len(reachable[0]), "reachable_share": reachable_share if n_reach else 0.0, "train_seconds": time.perf_counter() - t0, "curve": curve,
+              else len(reachable[0]),
+              "reachable_share": reachable_share if reachable is not None else 0.0,
+              "n_imagined": cfg.imagined_poses if cfg.imagined_share else 0,
+              "imagined_share": cfg.imagined_share if cfg.imagined_poses else 0.0,
+              "train_seconds": time.perf_counter() - t0, "curve": curve,
               "parameters": sum(p.numel() for p in net.parameters()), "config": asdict(cfg),
               "retarget": {"scale": retarget.scale,
                            "rotation_deg": math.degrees(math.atan2(retarget.rot[1, 0],

@@ -3,7 +3,7 @@ whose amortized network asks for the rest pose when nothing is asked."""
 import numpy as np
 import torch
 
-from services.inverse.config import InverseConfig
+from services.inverse.config import InverseConfig, InverseTrainConfig
 from services.inverse.core import InverseCore
 from services.inverse.selfmodel import POLY_DEGREE, SelfModel
 from services.inverse.solvers import InverseNet
@@ -26,6 +26,8 @@ def test_the_shipped_pair_is_one_pair_of_the_shipped_recipe():
     # The network was trained through exactly this self-model.
     assert inv_meta["selfmodel_heldout_mm"] == sm_meta["heldout_mm"]
     assert inv_meta["report"]["n_reachable"] > 0  # half of each batch: poses the head made
+    # ... and poses it was imagined making (the babbling plan through this self-model)
+    assert inv_meta["report"]["n_imagined"] == InverseTrainConfig().imagined_poses > 0
 
 
 def test_the_shipped_network_asks_for_the_rest_pose_when_nothing_is_asked():

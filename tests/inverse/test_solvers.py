@@ -96,7 +96,8 @@ def test_amortized_network_and_refinement_approach_the_descent_on_blendshape_tar
     retarget = Retargeter(rig, model.neutral_mm.numpy())
     u_n = spec.start_norm(spec.expression_ids)
     net, rep = train_inverse(model, retarget, spec, u_n,
-                             InverseTrainConfig(hidden=128, steps=600, batch=128, lr=3e-3),
+                             InverseTrainConfig(hidden=128, steps=600, batch=128, lr=3e-3,
+                                                 imagined_poses=0),
                              progress=False)
     c = sample_coeffs(40, 0.25, torch.Generator().manual_seed(11))
     target = retarget.displacement_t(c)
@@ -142,7 +143,7 @@ def test_amortized_network_trained_on_reachable_poses_gets_closer_to_them(head33
     train = ds.valid().split(0.1, 0)[0]  # the self-model's own training split
     pairs = reachable_pairs(model, retarget, train.commands,
                             train.landmarks_mm - model.neutral_mm.numpy())
-    cfg = InverseTrainConfig(hidden=128, steps=800, batch=128, lr=3e-3)
+    cfg = InverseTrainConfig(hidden=128, steps=800, batch=128, lr=3e-3, imagined_poses=0)
     u_true, truth, disp = reachable_targets(spec, face, model, 16, seed=9)
     c = torch.as_tensor(fit_coeffs_batch(retarget, disp.numpy()), dtype=torch.float32)
 
