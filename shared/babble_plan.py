@@ -108,13 +108,14 @@ def make_plan(spec: RobotSpec, n: int, seed: int = 0, mix: PlanMix = PlanMix()) 
     kinds = [kinds[i] for i in order]
     # Neutral repeats at even intervals, the first sample included.
     at = set(np.linspace(0, n - 1, n_neutral).round().astype(int).tolist())
-    cmds, ks, it = [], [], iter(zip(rows, kinds))
+    cmds, ks, it, placed = [], [], iter(zip(rows, kinds)), 0
     for i in range(n):
-        if i in at or len(cmds) - sum(k == "neutral" for k in ks) >= len(rows):
+        if i in at or placed >= len(rows):  # a running count: a plan of 60,000 stays linear
             cmds.append(rest.copy())
             ks.append("neutral")
         else:
             c, k = next(it)
             cmds.append(c)
             ks.append(k)
+            placed += 1
     return BabblePlan(tuple(ids), np.clip(np.array(cmds, np.float64), 0, 1), np.array(ks), seed)

@@ -62,7 +62,8 @@ def test_training_reads_and_writes_the_heads_own_paths_by_default(tmp_path, monk
     ds.save(babble_path(spec))  # where `morpheus babble --robot` puts it
     assert babble_path(spec).name == "smallhead-16-5000.npz"
     train_cli.run_selfmodel(argparse.Namespace(data=None, set=["hidden=32", "epochs=3"], **common))
-    train_cli.run_inverse(argparse.Namespace(selfmodel=None, set=["hidden=32", "steps=20"],
+    train_cli.run_inverse(argparse.Namespace(selfmodel=None, set=["hidden=32", "steps=20",
+                                                                 "imagined_poses=200"],
                                              **common))
     for name in ("selfmodel", "inverse"):
         assert (tmp_path / "models" / "smallhead" / f"{name}.pt").is_file()
