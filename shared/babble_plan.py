@@ -19,7 +19,8 @@ from shared.robot_spec import RobotSpec
 
 @dataclass(frozen=True)
 class PlanMix:
-    """Shares of the plan; the sweeps take what they need first, cross-face combinations the rest."""
+    """Shares of the plan; the sweeps take what they need first, cross-face combinations the
+    rest."""
     neutral: float = 0.05  # rest-face repeats, spread evenly through the run
     sweep_levels: int = 9  # levels per single-motor sweep (rest to each end of the range)
     sweep_share_max: float = 0.3  # sweeps never take more than this share of a small plan

@@ -38,7 +38,6 @@ POSES = ("still", "speaking")
 SPEAKING_VISEME = "@"  # a mid vowel: jaw 0.28, lower lip 0.1
 
 
-
 def add_arguments(p) -> None:
     p.add_argument("--templates", choices=("shipped", "facs"), default="shipped",
                    help="the ground truth's templates (shipped) or the proposed FACS prototypes")

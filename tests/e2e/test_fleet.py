@@ -71,7 +71,8 @@ def _tiny_models(specs: list[RobotSpec], out: Path) -> dict[str, list[str]]:
                                progress=False)
     net, _ = train_inverse(model, Retargeter(default_rig(), model.neutral_mm.numpy()), first,
                            first.start_norm(first.expression_ids),
-                           InverseTrainConfig(hidden=64, steps=600, batch=64, imagined_poses=0), progress=False)
+                           InverseTrainConfig(hidden=64, steps=600, batch=64, imagined_poses=0),
+                           progress=False)
     flags = {}
     for spec in specs:
         sm, inv = out / f"{spec.robot_id}-selfmodel.pt", out / f"{spec.robot_id}-inverse.pt"

@@ -10,7 +10,13 @@ import torch
 from services.inverse.config import InverseTrainConfig
 from services.inverse.retarget import Retargeter
 from services.inverse.selfmodel import SelfModel
-from services.inverse.solvers import fit_coeffs_batch, freeze, imagined_pairs, train_inverse
+from services.inverse.solvers import (
+    fit_coeffs_batch,
+    freeze,
+    imagined_pairs,
+    reachable_pairs,
+    train_inverse,
+)
 from shared.babble_dataset import BabbleDataset
 from shared.babble_plan import make_plan
 from shared.checkpoints import dataset_for, model_path
@@ -44,9 +50,8 @@ def test_imagined_babbling_brings_the_network_nearer_held_out_poses_of_the_head(
     selfmodel, retarget, data = shipped
     train, held = data.split(0.05, 0)
     u_n = SPEC.start_norm(SPEC.expression_ids)
-    disp = train.landmarks_mm - selfmodel.neutral_mm.numpy()
-    reach = (torch.as_tensor(fit_coeffs_batch(retarget, disp), dtype=torch.float32),
-             selfmodel(torch.as_tensor(train.commands, dtype=torch.float32)).detach())
+    reach = reachable_pairs(selfmodel, retarget, train.commands,
+                            train.landmarks_mm - selfmodel.neutral_mm.numpy())
     pick = np.random.default_rng(0).choice(len(held), 40, replace=False)
     target = torch.as_tensor(held.landmarks_mm[pick] - selfmodel.neutral_mm.numpy(),
                              dtype=torch.float32)

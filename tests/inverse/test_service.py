@@ -32,7 +32,8 @@ def checkpoints(tmp_path_factory):
     model.save(d / "sm.pt", {"spec_hash": spec.spec_hash})
     net, _ = train_inverse(model, Retargeter(default_rig(), model.neutral_mm.numpy()), spec,
                            spec.start_norm(spec.expression_ids),
-                           InverseTrainConfig(hidden=64, steps=50, batch=64, imagined_poses=0), progress=False)
+                           InverseTrainConfig(hidden=64, steps=50, batch=64, imagined_poses=0),
+                           progress=False)
     net.save(d / "inv.pt", {"spec_hash": spec.spec_hash})
     return spec, d / "sm.pt", d / "inv.pt"
 
