@@ -65,26 +65,31 @@ def speech_plan(spec, commands: np.ndarray, poses: int = 600, jitter: int = 200,
                       np.concatenate([[NEUTRAL_KIND] * neutral, kinds[order]]), seed)
 
 
-def augmented(base, extra, holdout: float = 0.1, seed: int = 0):
+def augmented(base, extras, holdout: float = 0.1, seed: int = 0):
     """(training set, held-out set): `base`'s training split (as `train_selfmodel` splits it)
-    plus `extra`'s non-neutral samples, their landmarks moved by the difference of the two
-    sessions' neutral faces (each sample is a displacement from its own session's rest);
-    `base`'s held-out split is kept out."""
+    plus the non-neutral samples of each of `extras` (one dataset or several), their landmarks
+    moved by the difference of the two sessions' neutral faces (each sample is a displacement
+    from its own session's rest); `base`'s held-out split is kept out."""
     from shared.babble_dataset import BabbleDataset
 
-    if extra.spec_hash != base.spec_hash or tuple(extra.motor_ids) != tuple(base.motor_ids):
-        raise ValueError("the extra poses were babbled on another head: babble them on this one")
-    base, extra = base.valid(), extra.valid()
+    extras = [extras] if isinstance(extras, BabbleDataset) else list(extras)
+    base = base.valid()
     train, held = base.split(holdout, seed)
-    shift = base.neutral_px() - extra.neutral_px()  # (468, 2) px
-    ex = extra.subset(np.flatnonzero(extra.kinds != NEUTRAL_KIND))
-    joined = BabbleDataset(
-        base.motor_ids, np.concatenate([train.commands, ex.commands]),
-        np.concatenate([train.landmarks_px, ex.landmarks_px + shift]),
-        np.concatenate([train.landmarks_z, ex.landmarks_z]),
-        np.concatenate([train.face_present, ex.face_present]),
-        np.concatenate([train.kinds, ex.kinds]), base.mm_per_px, base.image_size, base.robot_id,
-        base.spec_hash, base.seed, {**base.meta, "extra_poses": len(ex)})
+    parts = [(train.commands, train.landmarks_px, train.landmarks_z, train.face_present,
+              train.kinds)]
+    for extra in extras:
+        if extra.spec_hash != base.spec_hash or tuple(extra.motor_ids) != tuple(base.motor_ids):
+            raise ValueError("the extra poses were babbled on another head: babble them on "
+                             "this one")
+        extra = extra.valid()
+        shift = base.neutral_px() - extra.neutral_px()  # (468, 2) px
+        ex = extra.subset(np.flatnonzero(extra.kinds != NEUTRAL_KIND))
+        parts.append((ex.commands, ex.landmarks_px + shift, ex.landmarks_z, ex.face_present,
+                      ex.kinds))
+    cols = [np.concatenate(c) for c in zip(*parts)]
+    joined = BabbleDataset(base.motor_ids, *cols, base.mm_per_px, base.image_size, base.robot_id,
+                           base.spec_hash, base.seed,
+                           {**base.meta, "extra_poses": len(cols[0]) - len(train.commands)})
     return joined, held
 
 
@@ -123,8 +128,8 @@ def train(args) -> int:
     spec = load_spec(args.robot)
     data = dataset_for(spec, None)
     base = BabbleDataset.load(data, expect_spec_hash=spec.spec_hash)
-    extra = BabbleDataset.load(args.extra, expect_spec_hash=spec.spec_hash)
-    joined, held = augmented(base, extra)
+    extras = [BabbleDataset.load(x, expect_spec_hash=spec.spec_hash) for x in args.extra]
+    joined, held = augmented(base, extras)
     # the shipped recipe (train_cli.SHIPPED_SELFMODEL: 40 epochs); its own split of `joined`
     # picks the epoch, `held` (never trained on) is what is reported
     cfg = SelfModelTrainConfig(epochs=40, holdout=0.05)
@@ -132,7 +137,7 @@ def train(args) -> int:
     rep["heldout_mm"] = evaluate(sm, held)
     args.out.mkdir(parents=True, exist_ok=True)
     sm.save(args.out / "selfmodel.pt", checkpoint_meta(spec, joined, rep,
-                                                         f"{data} + {args.extra}"))
+                                                         " + ".join(map(str, [data, *args.extra]))))
     rt = Retargeter(default_rig(), sm.neutral_mm.numpy())
     tr = joined.split(cfg.holdout, cfg.seed)[0]  # the self-model's training rows
     reach = reachable_pairs(sm, rt, tr.commands, tr.landmarks_mm - sm.neutral_mm.numpy())
@@ -165,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--connect", default=None, help="the head's router (default the local one)")
     c.add_argument("--robot", default=None, help="robot spec TOML")
     t = sub.add_parser("train", help="the shipped recipe with the speech poses added")
-    t.add_argument("--extra", type=Path, required=True, help="the collected speech poses (.npz)")
+    t.add_argument("--extra", type=Path, nargs="+", required=True,
+                   help="the collected speech poses (.npz; several: each against its own rest)")
     t.add_argument("--out", type=Path, required=True, help="folder for selfmodel.pt, inverse.pt")
     t.add_argument("--robot", default=None, help="robot spec TOML")
     t.add_argument("--reachable-share", type=float, default=REACHABLE_SHARE,

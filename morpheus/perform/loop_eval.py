@@ -16,7 +16,9 @@ the virtual target, the robot as seen, and both sets of landmarks over the camer
 
 The last line is one JSON object: closed_fraction (all regions, weighted by their asked motion),
 closed_<region>, worse_than_rest_regions (regions whose error exceeded their asked motion, counted
-over every utterance), lag_ms.
+over every utterance), lag_ms; and, from the head's self-model on the same frames
+(loop_budget.py: where the loss is), believed_closed_fraction (what it says the commands sent
+show) and ceiling_closed_fraction (the best it knows how to do).
 """
 from __future__ import annotations
 
@@ -141,7 +143,26 @@ def _mm_per_px(spec) -> float:
     return mm
 
 
-def score(session, utterances: list[Utterance], mm_per_px: float) -> dict:
+def _selfmodel(spec):
+    """The head's frozen self-model, for the report's model view; None (with a warning) when the
+    checkpoint cannot be read, since the measurement itself does not need it."""
+    from services.inverse.config import InverseConfig
+    from services.inverse.selfmodel import CheckpointError, SelfModel
+
+    path = InverseConfig().selfmodel_path(spec)
+    try:
+        model, _ = SelfModel.load(path, spec)
+    except (OSError, CheckpointError, ValueError) as e:
+        print(f"eval loop: no self-model view ({path}: {e})", file=sys.stderr)
+        return None
+    return model.eval()
+
+
+def score(session, utterances: list[Utterance], mm_per_px: float, selfmodel=None,
+          rest_commands: np.ndarray | None = None) -> dict:
+    """The loop's figures from a recording. With the head's `selfmodel` (and its rest commands)
+    the report adds what that model believes of the same frames (loop_budget.py)."""
+    from morpheus.perform.loop_budget import motor_matrix
     from morpheus.perform.outputs import detected_track
     from morpheus.perform.session import blendshape_matrix
     from services.inverse.retarget import Retargeter
@@ -171,13 +192,17 @@ def score(session, utterances: list[Utterance], mm_per_px: float) -> dict:
     j = int(np.argmin(np.abs(lags - lag_s)))
     sums_a = {r: 0.0 for r in (*REPORT_REGIONS, "all")}
     sums_e = dict(sums_a)
-    frames, worse, runs = 0, 0, []
+    frames, worse, runs, believed = 0, 0, [], []
     for (u, targets, rest, tracks) in per:
         track = tracks[j]
         ok = ~np.isnan(track).any(axis=(1, 2))
         if not ok.any():
             runs.append({"emotion": u.emotion, "sentence": u.sentence, "frames": 0})
             continue
+        if selfmodel is not None:
+            sent = motor_matrix([s.msg for s in session.for_utterance(u.utterance_id).motors],
+                                selfmodel.motor_ids, rest_commands, len(targets))
+            believed.append((targets[ok] - rest * mm_per_px, sent[ok]))
         achieved = track[ok] * mm_per_px
         err = region_errors_mm(achieved, targets[ok])
         asked = region_errors_mm(targets[ok], np.broadcast_to(rest * mm_per_px, targets[ok].shape))
@@ -196,14 +221,22 @@ def score(session, utterances: list[Utterance], mm_per_px: float) -> dict:
         raise RuntimeError("vision saw no face during any utterance: nothing to compare")
     asked_mm = {r: v / frames for r, v in sums_a.items()}
     error_mm = {r: v / frames for r, v in sums_e.items()}
-    return {"figures": {**closed_figures(asked_mm, error_mm),
+    figures = closed_figures(asked_mm, error_mm)
+    model_view = {}
+    if believed:
+        from morpheus.perform.loop_budget import budget
+
+        model_view = budget(selfmodel, believed, rest_commands, closed_figures)
+        for name, f in model_view.items():
+            figures[f"{name}_closed_fraction"] = f["closed_fraction"]
+    return {"figures": {**figures,
                         "closed_all_landmarks": round(1 - error_mm["all"] / asked_mm["all"], 3),
                         "worse_than_rest_regions": worse, "lag_ms": round(lag_s * 1000),
                         "lag_correlation": round(corr, 3), "utterances": len(utterances),
                         "utterances_played": len(played), "frames": frames},
             "asked_motion_mm": {k: round(v, 3) for k, v in asked_mm.items()},
             "error_mm": {k: round(v, 3) for k, v in error_mm.items()},
-            "runs": runs, "_per": per, "_lag_index": j}
+            "self_model_view": model_view, "runs": runs, "_per": per, "_lag_index": j}
 
 
 def picture(path: Path, session, u: Utterance, targets_mm: np.ndarray, rest_px: np.ndarray,
@@ -270,7 +303,9 @@ def run(args) -> int:
     for u in failed:
         print(f"not scored: {u.emotion} {u.sentence!r}: {u.head_reason}", file=sys.stderr)
     session = load_session(out / "session.mcap", spec.robot_id)
-    result = score(session, utterances, mm_per_px)
+    selfmodel = _selfmodel(spec)
+    result = score(session, utterances, mm_per_px, selfmodel,
+                   spec.start_norm(selfmodel.motor_ids) if selfmodel is not None else None)
     per, j = result.pop("_per"), result.pop("_lag_index")
     lag_s = result["figures"]["lag_ms"] / 1000
     pictures = {}
@@ -301,6 +336,18 @@ def _table(result: dict) -> str:
     lines.append(f"lag {f['lag_ms']} ms (correlation {f['lag_correlation']}), "
                  f"{f['worse_than_rest_regions']} region(s) worse than rest over "
                  f"{f['utterances_played']} utterances")
+    view = result.get("self_model_view") or {}
+    if view:
+        def pct(x):
+            return "-" if x is None else f"{x * 100:.0f} %"
+
+        lines += ["", "closed, seen against the self-model's view of the same frames:",
+                  "| region | seen | believed (commands sent) | ceiling (best it knows) |",
+                  "|---|---|---|---|"]
+        for r in (*REPORT_REGIONS, "fraction"):
+            key = f"closed_{r}"
+            lines.append(f"| {r} | {pct(f.get(key))} | {pct(view['believed'].get(key))} | "
+                         f"{pct(view['ceiling'].get(key))} |")
     return "\n".join(lines)
 
 
