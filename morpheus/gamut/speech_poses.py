@@ -116,7 +116,7 @@ def train(args) -> int:
 
     from services.inverse.config import InverseTrainConfig, SelfModelTrainConfig
     from services.inverse.retarget import Retargeter
-    from services.inverse.selfmodel import checkpoint_meta, evaluate, train_selfmodel
+    from services.inverse.selfmodel import RIDGE, checkpoint_meta, evaluate, train_selfmodel
     from services.inverse.solvers import reachable_pairs, train_inverse
     from shared.babble_dataset import BabbleDataset
     from shared.checkpoints import dataset_for
@@ -132,7 +132,7 @@ def train(args) -> int:
     joined, held = augmented(base, extras)
     # the shipped recipe (train_cli.SHIPPED_SELFMODEL: 40 epochs); its own split of `joined`
     # picks the epoch, `held` (never trained on) is what is reported
-    cfg = SelfModelTrainConfig(epochs=40, holdout=0.05)
+    cfg = SelfModelTrainConfig(epochs=40, holdout=0.05, ridge=RIDGE)  # as the pair was made
     sm, rep = train_selfmodel(joined, spec, cfg, progress=False)
     rep["heldout_mm"] = evaluate(sm, held)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -91,8 +91,14 @@ class SelfModelTrainConfig:
     val_fraction: float = 0.1  # of the rest, for choosing the epoch kept (never the held-out)
     seed: int = 0  # split and initialisation
     threads: int = 1  # torch threads; measured here: 10 ms/step on 1, 275 ms on 2 (shared cores)
+    # Ridge weight of the groups' cubic least-squares fits (the input choice and the start);
+    # None: chosen per group on held-out rows (selfmodel.RIDGE_CHOICES), which matters below
+    # ~2,000 samples. The shipped pair pins 0.1 (selfmodel.RIDGE), the weight it was made with.
+    ridge: float | None = None
 
     def __post_init__(self):
+        if self.ridge is not None and not self.ridge > 0:
+            raise ValueError(f"ridge must be positive, or unset to choose it (got {self.ridge})")
         if self.hidden < 8 or self.layers < 1 or self.epochs < 1 or self.batch < 1:
             raise ValueError("hidden >= 8, layers >= 1, epochs >= 1 and batch >= 1 are needed")
         if not (0 < self.holdout < 0.5 and 0 < self.val_fraction < 0.5):

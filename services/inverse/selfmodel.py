@@ -45,6 +45,13 @@ CHECKPOINT_KIND = "morpheus-selfmodel"
 CHECKPOINT_VERSION = 1
 POLY_DEGREE = 3  # the polynomial path's degree (0: none, the first shipped format)
 RIDGE = 0.1  # ridge weight of the polynomial path's least-squares start (features are O(1))
+# Ridge weights tried where the config leaves `ridge` unset: per group and input set, the one
+# whose fit predicts choose_inputs' held-out fifth best. The cubic path of all 26 commands has
+# 403 features; with 1,000 babbling samples RIDGE over-fits it (held-out fifth 0.90 / 1.09 mm
+# against 0.81 / 0.89 on the group's own motors), so the groups were denied the other motors and
+# the self-model scored 0.679 mm; with the weight chosen, 0.61 / 0.70 and every motor
+# (docs/babbling.md, run 4). At 5,000 samples the choice changes nothing that matters.
+RIDGE_CHOICES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 INPUT_GAIN = 0.02  # all motors as a group's inputs only when that cuts the fit's error by 2 %
 
 
@@ -216,22 +223,30 @@ def plan_groups(spec: RobotSpec, ds: BabbleDataset, disp_mm: np.ndarray) -> dict
     return {g: {"cols": cols[g], "landmarks": tuple(sorted(fixed[g]))} for g in gnames}
 
 
-def _cubic_fit_error(x: np.ndarray, y: np.ndarray, fit: np.ndarray) -> float:
-    """Mean L2 (mm) on the rows outside `fit` of a cubic ridge fit of y (N, L, 2) on x (N, d)."""
+def _cubic_fit_error(x: np.ndarray, y: np.ndarray, fit: np.ndarray,
+                     ridge: float | None = None) -> tuple[float, float]:
+    """(mean L2 in mm on the rows outside `fit`, ridge weight) of a cubic ridge fit of y (N, L, 2)
+    on x (N, d); `ridge` None: the RIDGE_CHOICES weight with the lowest of those errors."""
     net = PolyMLP(x.shape[1], y.shape[1] * 2, 8, 1)
     xt = torch.as_tensor((x - 0.5) * 2.0, dtype=torch.float32)
     yt = torch.as_tensor(y.reshape(len(y), -1), dtype=torch.float32)
-    net.fit_poly(xt[fit], yt[fit])
-    with torch.no_grad():
-        pred = net.poly(net.features(xt[~fit])).view(-1, y.shape[1], 2)
-    return float((pred - yt[~fit].view(-1, y.shape[1], 2)).norm(dim=-1).mean())
+    best = (float("inf"), RIDGE)
+    for r in (RIDGE_CHOICES if ridge is None else (ridge,)):
+        net.fit_poly(xt[fit], yt[fit], r)
+        with torch.no_grad():
+            pred = net.poly(net.features(xt[~fit])).view(-1, y.shape[1], 2)
+        err = float((pred - yt[~fit].view(-1, y.shape[1], 2)).norm(dim=-1).mean())
+        best = min(best, (err, float(r)))
+    return best
 
 
 def choose_inputs(groups: dict[str, dict], commands: np.ndarray, disp_mm: np.ndarray,
-                  seed: int = 0) -> tuple[dict[str, dict], dict[str, dict]]:
+                  seed: int = 0, ridge: float | None = None,
+                  ) -> tuple[dict[str, dict], dict[str, dict]]:
     """Give a group every motor as input where a cubic fit of its landmarks on all motors beats
     the fit on its own motors by `INPUT_GAIN` on a fifth of the training rows (the module
-    docstring says why). Returns the groups and, per group, both errors (mm) for the report."""
+    docstring says why), each fit with `ridge` (None: its best of RIDGE_CHOICES). Returns the
+    groups and, per group, both errors (mm) and the ridge of the inputs chosen, for the report."""
     if len(groups) < 2:
         return groups, {}
     fit = np.random.default_rng(seed).random(len(commands)) >= 0.2
@@ -239,11 +254,12 @@ def choose_inputs(groups: dict[str, dict], commands: np.ndarray, disp_mm: np.nda
     out, seen = {}, {}
     for g, v in groups.items():
         y = disp_mm[:, list(v["landmarks"])]
-        own = _cubic_fit_error(commands[:, list(v["cols"])], y, fit)
-        full = _cubic_fit_error(commands, y, fit)
+        own, own_ridge = _cubic_fit_error(commands[:, list(v["cols"])], y, fit, ridge)
+        full, full_ridge = _cubic_fit_error(commands, y, fit, ridge)
         wide = full < (1 - INPUT_GAIN) * own
         out[g] = {**v, "cols": every if wide else v["cols"]}
-        seen[g] = {"fit_own_mm": own, "fit_all_mm": full, "sees": "all" if wide else "own"}
+        seen[g] = {"fit_own_mm": own, "fit_all_mm": full, "sees": "all" if wide else "own",
+                   "ridge": full_ridge if wide else own_ridge}
     return out, seen
 
 
@@ -304,13 +320,16 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
     dev = resolve_device(device)
     u_tr, y_tr = _tensors(train, neutral_mm)
     own_groups = plan_groups(spec, train, y_tr.numpy())
-    groups, inputs = choose_inputs(own_groups, train.commands, y_tr.numpy(), cfg.seed)
+    groups, inputs = choose_inputs(own_groups, train.commands, y_tr.numpy(), cfg.seed,
+                                   cfg.ridge)
     model = SelfModel(spec.expression_ids, groups, cfg.hidden, cfg.layers, neutral_mm,
                       ds.mm_per_px, POLY_DEGREE)
     x_tr = (u_tr - 0.5) * 2.0
+    ridges = {}
     for g, net in model.nets.items():  # the polynomial path starts at the least-squares fit
-        lm = list(groups[g]["landmarks"])
-        net.fit_poly(x_tr[:, list(groups[g]["cols"])], y_tr[:, lm].reshape(len(y_tr), -1))
+        lm, cols = list(groups[g]["landmarks"]), list(groups[g]["cols"])
+        ridges[g] = cfg.ridge if cfg.ridge is not None else inputs.get(g, {}).get("ridge", RIDGE)
+        net.fit_poly(x_tr[:, cols], y_tr[:, lm].reshape(len(y_tr), -1), ridges[g])
     model.to(dev)
     u_tr, y_tr = u_tr.to(dev), y_tr.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -353,7 +372,7 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
                              "inputs": [spec.expression_ids[c] for c in v["cols"]],
                              "n_landmarks": len(v["landmarks"]), **inputs.get(g, {})}
                          for g, v in groups.items()},
-              "device": str(dev), "poly_degree": POLY_DEGREE,
+              "device": str(dev), "poly_degree": POLY_DEGREE, "ridge": ridges,
               "parameters": sum(p.numel() for p in model.parameters()),
               "train_seconds": time.perf_counter() - t0, "curve": curve,
               "config": asdict(cfg), "metric": "mean L2 over landmarks, mm (dataset calibration)"}

@@ -23,7 +23,9 @@ from shared.robot_spec import RobotSpec
 # The shipped recipe's settings beyond the config defaults (services/inverse/config.py), and
 # the share of reachable poses in the inverse network's batches; models/morpheus/README.md has
 # what each gave.
-SHIPPED_SELFMODEL: tuple[str, ...] = ("epochs=40",)  # best epoch 0-1 of 120: no gain later
+# best epoch 0-1 of 120: no gain later; the ridge the shipped pair was made with (before the
+# chosen one: the chosen start alone gave 0.495 against its 0.496 mm there, not worth a new pair)
+SHIPPED_SELFMODEL: tuple[str, ...] = ("epochs=40", "ridge=0.1")
 SHIPPED_INVERSE: tuple[str, ...] = ()
 REACHABLE_SHARE = 0.5
 DATA_HELP = (f"babbling dataset (.npz; default the head's own, data/babble/<robot id>-<motors>-"

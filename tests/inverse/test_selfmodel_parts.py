@@ -30,6 +30,29 @@ def test_polynomial_path_starts_at_the_least_squares_fit_of_a_cubic_map():
         assert float((net(x) - torch.sin(3 * x[:, :2])).abs().max()) > 0.01
 
 
+def test_with_few_rows_a_group_still_gets_the_motors_that_move_it_when_the_ridge_is_chosen():
+    # 12 motors, two groups of 6; the upper landmarks also move with two lower motors. 140 rows
+    # (~112 to fit): 2 * 12 + 78 = 102 cubic features on all motors, ~1.1 rows each, where the
+    # small fixed ridge over-fits and calls the other motors useless.
+    rng = np.random.default_rng(4)
+    n = 140
+    u = rng.uniform(0, 1, (n, 12))
+    groups = {"upper": {"cols": tuple(range(6)), "landmarks": (0, 1)},
+              "lower": {"cols": tuple(range(6, 12)), "landmarks": (2, 3)}}
+    disp = np.zeros((n, 4, 2))
+    disp[:, 0, 0] = u[:, 0] + 0.5 * u[:, 7]
+    disp[:, 1, 1] = u[:, 1] - 0.5 * u[:, 9] ** 2
+    disp[:, 2, 0] = u[:, 6]
+    disp[:, 3, 1] = u[:, 8] - u[:, 10]
+    disp += rng.normal(0, 0.1, disp.shape)
+    fixed, seen_fixed = choose_inputs(groups, u, disp, ridge=0.1)
+    chosen, seen = choose_inputs(groups, u, disp)
+    assert seen_fixed["upper"]["sees"] == "own"  # the failure the choice of ridge removes
+    assert chosen["upper"]["cols"] == tuple(range(12)) and seen["upper"]["ridge"] > 0.1
+    assert seen["upper"]["fit_all_mm"] < 0.85 * seen["upper"]["fit_own_mm"]
+    assert chosen["lower"]["cols"] == tuple(range(6, 12))  # nothing of the upper motors there
+
+
 def test_a_group_sees_every_motor_only_where_the_other_groups_motors_move_its_landmarks():
     rng = np.random.default_rng(1)
     u = rng.uniform(0, 1, (600, 6))
