@@ -44,7 +44,8 @@ from shared.robot_spec import RobotSpec
 CHECKPOINT_KIND = "morpheus-selfmodel"
 CHECKPOINT_VERSION = 1
 POLY_DEGREE = 3  # the polynomial path's degree (0: none, the first shipped format)
-RIDGE = 0.1  # ridge weight of the polynomial path's least-squares start (features are O(1))
+RIDGE = 0.1  # the cubic fits' ridge weight before it was chosen (features are O(1)); the shipped
+# pair pins it, and a single group (no input choice) falls back to it
 # Ridge weights tried where the config leaves `ridge` unset: per group and input set, the one
 # whose fit predicts choose_inputs' held-out fifth best. The cubic path of all 26 commands has
 # 403 features; with 1,000 babbling samples RIDGE over-fits it (held-out fifth 0.90 / 1.09 mm
