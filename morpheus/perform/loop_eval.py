@@ -65,6 +65,9 @@ def add_arguments(p) -> None:
     p.add_argument("--connect", default=None, help="endpoint of a running deployment (a real head)")
     p.add_argument("--zenoh-config", default=None, help="Zenoh config with credentials")
     p.add_argument("--voice", default="en-us+f3", help="espeak-ng voice")
+    p.add_argument("--inverse-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an inverse service setting for this run (solver, retarget, steps, ...; "
+                        "repeatable): compare objectives on the same sentences")
 
 
 # -- scoring (pure: arrays in, figures out) -------------------------------------------------------
@@ -121,8 +124,9 @@ def _perform_all(spec, args, emotions, sentences, out: Path) -> list[Utterance]:
     from shared.speech import SAMPLE_RATE
 
     done = []
+    stage_args = {"inverse": [a for kv in args.inverse_set for a in ("--set", kv)]}
     with Performer(spec, args.robot, out, connect=args.connect, echo=lambda line: None,
-                   zenoh_config=args.zenoh_config) as performer:
+                   zenoh_config=args.zenoh_config, stage_args=stage_args) as performer:
         performer.wait_for_face()
         jobs = [(e, s) for s in sentences for e in emotions]
         for emotion, sentence in tqdm(jobs, desc="eval loop", unit="utterance"):
@@ -291,6 +295,9 @@ def run(args) -> int:
     unknown = [e for e in emotions if e not in EMOTIONS]
     if unknown or not emotions:
         raise ValueError(f"--emotions {args.emotions!r}: use some of {','.join(EMOTIONS)}")
+    if args.connect and args.inverse_set:
+        raise ValueError("--inverse-set configures the inverse service this command starts; with "
+                         "--connect, set it on the running head's inverse service instead")
     if not 1 <= args.sentences <= len(SENTENCES):
         raise ValueError(f"--sentences must be in 1..{len(SENTENCES)}")
     spec = load_spec(args.robot)

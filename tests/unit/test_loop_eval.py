@@ -58,3 +58,18 @@ def test_motion_trace_is_the_mean_distance_from_rest_per_frame():
     frames[1, :, 0] = 2.0
     frames[2, :234, 1] = 1.0
     np.testing.assert_allclose(motion_trace(frames, rest), [0.0, 2.0, 0.5])
+
+
+def test_inverse_settings_for_a_head_it_does_not_start_are_refused_before_performing():
+    import argparse
+
+    import pytest
+
+    from morpheus.perform.loop_eval import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--connect", "tcp/10.0.0.2:7447", "--inverse-set", "solver=refined"])
+    assert args.inverse_set == ["solver=refined"]
+    with pytest.raises(ValueError, match="running head's inverse service"):
+        run(args)
