@@ -67,12 +67,11 @@ def speech_plan(spec, commands: np.ndarray, poses: int = 600, jitter: int = 200,
 
 def augmented(base, extras, holdout: float = 0.1, seed: int = 0):
     """(training set, held-out set): `base`'s training split (as `train_selfmodel` splits it)
-    plus the non-neutral samples of each of `extras` (one dataset or several), their landmarks
+    plus the non-neutral samples of each of `extras`, their landmarks
     moved by the difference of the two sessions' neutral faces (each sample is a displacement
     from its own session's rest); `base`'s held-out split is kept out."""
     from shared.babble_dataset import BabbleDataset
 
-    extras = [extras] if isinstance(extras, BabbleDataset) else list(extras)
     base = base.valid()
     train, held = base.split(holdout, seed)
     parts = [(train.commands, train.landmarks_px, train.landmarks_z, train.face_present,

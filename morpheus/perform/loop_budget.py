@@ -68,9 +68,9 @@ def ceiling_commands(selfmodel, target_disp: np.ndarray, init: np.ndarray, rest:
     the loop's own measure. Each frame on its own (no smoothing): an upper bound, not a motion."""
     import torch
 
-    model = selfmodel.eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
+    from services.inverse.solvers import freeze
+
+    model = freeze(selfmodel)
     target = torch.as_tensor(target_disp, dtype=torch.float32)
     with torch.no_grad():
         base = model(torch.as_tensor(rest[None], dtype=torch.float32))
@@ -86,37 +86,42 @@ def ceiling_commands(selfmodel, target_disp: np.ndarray, init: np.ndarray, rest:
     return u.detach().numpy()
 
 
-def region_sums(pred_disp: np.ndarray, target_disp: np.ndarray) -> tuple[dict, dict, int]:
-    """Asked and error (mm, per region and 'all') summed over frames, and the frame count."""
-    n = len(target_disp)
-    asked = region_errors_mm(target_disp, np.zeros_like(target_disp))
-    err = region_errors_mm(pred_disp, target_disp)
-    return ({r: v * n for r, v in asked.items()}, {r: v * n for r, v in err.items()}, n)
+class RegionTally:
+    """Asked motion and error per report region (and 'all'), weighted by frames over utterances."""
+
+    def __init__(self):
+        self.asked = {r: 0.0 for r in (*REPORT_REGIONS, "all")}
+        self.error = dict(self.asked)
+        self.frames = 0
+
+    def add(self, achieved: np.ndarray, target: np.ndarray, rest: np.ndarray) -> tuple[dict, dict]:
+        """One utterance's (T, 468, 2) achieved and target landmarks against `rest` (the same
+        frame of reference); returns its own asked and error per region."""
+        asked = region_errors_mm(target, np.broadcast_to(rest, target.shape))
+        err = region_errors_mm(achieved, target)
+        n = len(target)
+        for r in self.asked:
+            self.asked[r] += asked[r] * n
+            self.error[r] += err[r] * n
+        self.frames += n
+        return asked, err
+
+    def means(self) -> tuple[dict, dict]:
+        return ({r: v / self.frames for r, v in self.asked.items()},
+                {r: v / self.frames for r, v in self.error.items()})
 
 
-def budget(selfmodel, utterances: list[tuple[np.ndarray, np.ndarray]], rest: np.ndarray,
-           closed_figures) -> dict:
+def budget(selfmodel, utterances: list[tuple[np.ndarray, np.ndarray]],
+           rest: np.ndarray) -> dict[str, RegionTally]:
     """`utterances`: (target_disp (T, 468, 2) mm from the head's rest, commands sent (T, M)).
-    Returns {"believed": figures, "ceiling": figures}, figures as `closed_figures` makes them
-    from the frame-weighted asked and error per region."""
+    Returns {"believed": tally, "ceiling": tally} of the self-model's displacement for the sent
+    commands and for the ceiling's against the targets."""
     out = {}
     for name in ("believed", "ceiling"):
-        sa = {r: 0.0 for r in (*REPORT_REGIONS, "all")}
-        se = dict(sa)
-        frames = 0
+        tally = RegionTally()
         for target, sent in utterances:
-            if not len(target):
-                continue
-            u = sent if name == "believed" else ceiling_commands(selfmodel, target, sent, rest)
-            a, e, n = region_sums(predicted_disp(selfmodel, u, rest), target)
-            for r in sa:
-                sa[r] += a[r]
-                se[r] += e[r]
-            frames += n
-        if not frames:
-            return {}
-        asked = {r: v / frames for r, v in sa.items()}
-        error = {r: v / frames for r, v in se.items()}
-        out[name] = {**closed_figures(asked, error),
-                     "error_mm": {r: round(v, 3) for r, v in error.items()}}
+            if len(target):
+                u = sent if name == "believed" else ceiling_commands(selfmodel, target, sent, rest)
+                tally.add(predicted_disp(selfmodel, u, rest), target, np.zeros_like(target[0]))
+        out[name] = tally
     return out

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.face_regions import REPORT_REGIONS, region_errors_mm
+from shared.face_regions import REPORT_REGIONS
 from shared.speech import FPS
 
 EMOTIONS = ("happy", "angry", "fear", "disgust", "neutral")
@@ -166,7 +166,7 @@ def score(session, utterances: list[Utterance], mm_per_px: float, selfmodel=None
           rest_commands: np.ndarray | None = None) -> dict:
     """The loop's figures from a recording. With the head's `selfmodel` (and its rest commands)
     the report adds what that model believes of the same frames (loop_budget.py)."""
-    from morpheus.perform.loop_budget import motor_matrix
+    from morpheus.perform.loop_budget import RegionTally, budget, motor_matrix
     from morpheus.perform.outputs import detected_track
     from morpheus.perform.session import blendshape_matrix
     from services.inverse.retarget import Retargeter
@@ -194,9 +194,8 @@ def score(session, utterances: list[Utterance], mm_per_px: float, selfmodel=None
                    for _, _, rest, tracks in per]
     lag_s, corr = best_lag(asked_traces, seen_traces, lags)
     j = int(np.argmin(np.abs(lags - lag_s)))
-    sums_a = {r: 0.0 for r in (*REPORT_REGIONS, "all")}
-    sums_e = dict(sums_a)
-    frames, worse, runs, believed = 0, 0, [], []
+    seen = RegionTally()
+    worse, runs, believed = 0, [], []
     for (u, targets, rest, tracks) in per:
         track = tracks[j]
         ok = ~np.isnan(track).any(axis=(1, 2))
@@ -207,37 +206,28 @@ def score(session, utterances: list[Utterance], mm_per_px: float, selfmodel=None
             sent = motor_matrix([s.msg for s in session.for_utterance(u.utterance_id).motors],
                                 selfmodel.motor_ids, rest_commands, len(targets))
             believed.append((targets[ok] - rest * mm_per_px, sent[ok]))
-        achieved = track[ok] * mm_per_px
-        err = region_errors_mm(achieved, targets[ok])
-        asked = region_errors_mm(targets[ok], np.broadcast_to(rest * mm_per_px, targets[ok].shape))
+        asked, err = seen.add(track[ok] * mm_per_px, targets[ok], rest * mm_per_px)
         bad = worse_than_rest(asked, err)
         worse += len(bad)
         n = int(ok.sum())
-        frames += n
-        for r in sums_a:
-            sums_a[r] += asked[r] * n
-            sums_e[r] += err[r] * n
         runs.append({"emotion": u.emotion, "sentence": u.sentence, "frames": n,
                      "asked_motion_mm": {k: round(v, 3) for k, v in asked.items()},
                      "error_mm": {k: round(v, 3) for k, v in err.items()},
                      "worse_than_rest": bad, **closed_figures(asked, err)})
-    if not frames:
+    if not seen.frames:
         raise RuntimeError("vision saw no face during any utterance: nothing to compare")
-    asked_mm = {r: v / frames for r, v in sums_a.items()}
-    error_mm = {r: v / frames for r, v in sums_e.items()}
+    asked_mm, error_mm = seen.means()
     figures = closed_figures(asked_mm, error_mm)
     model_view = {}
-    if believed:
-        from morpheus.perform.loop_budget import budget
-
-        model_view = budget(selfmodel, believed, rest_commands, closed_figures)
-        for name, f in model_view.items():
-            figures[f"{name}_closed_fraction"] = f["closed_fraction"]
+    for name, tally in (budget(selfmodel, believed, rest_commands) if believed else {}).items():
+        model_view[name] = {**closed_figures(*tally.means()),
+                            "error_mm": {r: round(v, 3) for r, v in tally.means()[1].items()}}
+        figures[f"{name}_closed_fraction"] = model_view[name]["closed_fraction"]
     return {"figures": {**figures,
                         "closed_all_landmarks": round(1 - error_mm["all"] / asked_mm["all"], 3),
                         "worse_than_rest_regions": worse, "lag_ms": round(lag_s * 1000),
                         "lag_correlation": round(corr, 3), "utterances": len(utterances),
-                        "utterances_played": len(played), "frames": frames},
+                        "utterances_played": len(played), "frames": seen.frames},
             "asked_motion_mm": {k: round(v, 3) for k, v in asked_mm.items()},
             "error_mm": {k: round(v, 3) for k, v in error_mm.items()},
             "self_model_view": model_view, "runs": runs, "_per": per, "_lag_index": j}

@@ -33,7 +33,7 @@ def test_joined_poses_are_moved_onto_the_base_rest_and_the_held_out_split_stays_
     extra = BabbleDataset(extra.motor_ids, extra.commands, extra.landmarks_px + shift,
                           extra.landmarks_z, extra.face_present, extra.kinds, extra.mm_per_px,
                           extra.image_size, extra.robot_id, extra.spec_hash, extra.seed)
-    joined, held = augmented(base, extra)
+    joined, held = augmented(base, [extra])
     train, held_base = base.split(0.1, 0)
     assert np.array_equal(held.commands, held_base.commands)
     n_extra = int((extra.kinds != "neutral").sum())

@@ -43,11 +43,14 @@ def test_a_pose_the_head_can_make_is_closed_by_the_ceiling_and_believed_of_its_o
     rng = np.random.default_rng(0)
     true = np.clip(rest + rng.uniform(-0.35, 0.35, (12, len(rest))), 0, 1).astype(np.float32)
     target = predicted_disp(model, true, rest)
-    view = budget(model, [(target, np.repeat(rest[None], len(true), 0))], rest, closed_figures)
-    assert view["believed"]["closed_fraction"] == pytest.approx(0.0, abs=1e-6)  # rest: nothing
-    assert view["ceiling"]["closed_fraction"] > 0.8
-    own = budget(model, [(target, true)], rest, closed_figures)
-    assert own["believed"]["closed_fraction"] == pytest.approx(1.0, abs=1e-6)
+    def closed(tally):
+        return closed_figures(*tally.means())["closed_fraction"]
+
+    view = budget(model, [(target, np.repeat(rest[None], len(true), 0))], rest)
+    assert closed(view["believed"]) == pytest.approx(0.0, abs=1e-6)  # rest: nothing
+    assert closed(view["ceiling"]) > 0.8
+    own = budget(model, [(target, true)], rest)
+    assert closed(own["believed"]) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_the_ceiling_never_falls_below_the_commands_it_starts_from(shipped):
