@@ -63,6 +63,7 @@ class ActuationCore:
         self.lag_ns = int(cfg.servo_lag_s * NS)
         self.watchdog_ns = int(cfg.watchdog_s * NS)
         self._watchdog_speed = np.full(len(self.ids), float(cfg.watchdog_speed_raw_s))
+        self._life_paced: set[int] = set()  # motors life moved and no frame has commanded since
 
     # -- inputs -------------------------------------------------------------------------------
     def on_motor_frame(self, frame: MotorFrame, now_ns: int) -> str | None:
@@ -139,6 +140,13 @@ class ActuationCore:
             self.held.clear()
         # Blinks only while nothing plays: frames (which may command the eyelids) are not fresh.
         life = self.life.update(now_ns / NS, self.dt, blinks_allowed=not fresh)
+        # A motor life moved keeps life's pace until frames command it again: the lids a blink
+        # closed reopen at their speed limit. (They came home at the watchdog's ease instead,
+        # 590 raw at 600 raw/s: every idle blink held the eyes shut for ~1 s, and a performance
+        # starting then was scored against a closed-eyed rest; issue 11's loop runs that had it
+        # closed 0.22-0.24 where the others closed 0.27-0.29.)
+        self._life_paced.update(life)
+        self._life_paced.difference_update(self.held)
 
         norm = self.start_norm.copy()
         for mid, v in life.items():
@@ -153,7 +161,7 @@ class ActuationCore:
         else:
             # Ease home slowly, except the life motors (eyes, neck, lids) at their own pace.
             speed = self._watchdog_speed.copy()
-            for mid in life:
+            for mid in self._life_paced:
                 speed[self.index[mid]] = np.inf
             raw = self.limiter.step(target, self.dt, speed)
             mode = "watchdog"

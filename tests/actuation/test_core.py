@@ -185,6 +185,29 @@ def test_blinks_when_idle_and_never_while_the_eyelids_are_commanded():
     assert max(busy) < 1.0
 
 
+def test_an_idle_blink_reopens_the_lids_as_fast_as_it_closed_them():
+    c = core(blink_interval_s=0.5)
+    lid = SPEC.motor(5)
+    t, away = T0, []
+    for _ in range(600):
+        out = c.tick(t)
+        assert out.mode == "watchdog"  # idle: nothing plays, so the watchdog's slow ease is on
+        away.append(abs(raw_of(c, out, 5) - lid.start) > 50)
+        t += TICK
+    # each blink: the ticks the lid spends away from its start (closing, held, reopening)
+    runs, n = [], 0
+    for a in away:
+        if a:
+            n += 1
+        elif n:
+            runs.append(n)
+            n = 0
+    assert len(runs) >= 2, runs
+    # closing at the lid's speed limit takes ~0.15 s and the hold 0.08 s; reopening at the
+    # watchdog's 600 raw/s would keep it away for ~1 s (50 ticks)
+    assert max(runs) * TICK / NS < 0.5, runs
+
+
 class FakeClock:
     def __init__(self):
         self.t = 0.0
