@@ -131,7 +131,8 @@ def train(args) -> int:
     joined, held = augmented(base, extras)
     # the shipped recipe (train_cli.SHIPPED_SELFMODEL: 40 epochs); its own split of `joined`
     # picks the epoch, `held` (never trained on) is what is reported
-    cfg = SelfModelTrainConfig(epochs=40, holdout=0.05, ridge=RIDGE)  # as the pair was made
+    # as the shipped pair was made (no kernel path: train_cli.SHIPPED_SELFMODEL says why)
+    cfg = SelfModelTrainConfig(epochs=40, holdout=0.05, ridge=RIDGE, kernel_centres=0)
     sm, rep = train_selfmodel(joined, spec, cfg, progress=False)
     rep["heldout_mm"] = evaluate(sm, held)
     args.out.mkdir(parents=True, exist_ok=True)

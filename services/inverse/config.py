@@ -95,8 +95,15 @@ class SelfModelTrainConfig:
     # None: chosen per group on held-out rows (selfmodel.RIDGE_CHOICES), which matters below
     # ~2,000 samples. The shipped pair pins 0.1 (selfmodel.RIDGE), the weight it was made with.
     ridge: float | None = None
+    # Centres of each group's kernel path over the cubic's residual (selfmodel.KernelPath; at
+    # most the training rows); 0: none, the checkpoints before it. 1,500 measured on 5,000 random
+    # poses: held-out 0.428 (cubic ridge alone) -> 0.341 mm; all 5,000 centres 0.328, 800 0.352.
+    kernel_centres: int = 1500
 
     def __post_init__(self):
+        if self.kernel_centres < 0:
+            raise ValueError(f"kernel_centres must be >= 0 (0: no kernel path), got "
+                             f"{self.kernel_centres}")
         if self.ridge is not None and not self.ridge > 0:
             raise ValueError(f"ridge must be positive, or unset to choose it (got {self.ridge})")
         if self.hidden < 8 or self.layers < 1 or self.epochs < 1 or self.batch < 1:

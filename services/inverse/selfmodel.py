@@ -14,9 +14,12 @@ from 0.77 to 0.44 mm with every motor as input, the lower's from 0.72 to 0.50, s
 all 26 motors there; a head (or the tests' geometric face) without that coupling keeps its own.
 
 Each group network is a cubic polynomial in its commands (every x_i, x_i x_j and x_i^3; a linear
-layer over those features, initialised by ridge regression) plus an MLP that learns what the
-polynomial misses (its last layer starts at zero, so training starts from the least-squares fit).
-Measured on morpheus-33-5000 (held-out mm): plain MLPs 0.689, cubic ridge alone 0.483, both 0.479.
+layer over those features, initialised by ridge regression), a kernel path over what the
+polynomial leaves (`KernelPath`: Gaussian kernel ridge regression on 1,500 of the training poses,
+fitted in closed form, then fixed), and an MLP that learns what both miss (its last layer starts
+at zero, so training starts from the closed-form fit). Measured on morpheus-33-5000 (held-out
+mm): plain MLPs 0.689, cubic ridge alone 0.483, cubic + MLP 0.479; on the 5,000 random poses of
+23 Dec (runs/babble-full, its own 500 held out): cubic + MLP 0.426, with the kernel path 0.342.
 
 Outputs are 2-D displacements from the head's own neutral (the mean of the dataset's neutral
 repeats), image axes (x right, y down), millimetres via the dataset's calibration.
@@ -75,15 +78,56 @@ def poly_index(d: int) -> tuple[torch.Tensor, torch.Tensor]:
     return i, j
 
 
-class PolyMLP(nn.Module):
-    """x (B, d) in [-1, 1] -> (B, n_out): linear over [x, x_i x_j (i <= j), x^3] plus an MLP."""
+class KernelPath(nn.Module):
+    """x (B, d) -> (B, n_out): sum_k alpha_k exp(-|x - c_k|^2 / 2 l^2) over m centres, fitted
+    in closed form (kernel ridge regression, subset of regressors) to what the polynomial leaves.
 
-    def __init__(self, d: int, n_out: int, hidden: int, layers: int):
+    Why: the cubic path cannot follow MediaPipe's response where several motors act at once (its
+    crop and its mesh prior couple distant landmarks), and an MLP trained on 5,000 samples did
+    not either (the two together: 0.479 mm held-out, the cubic alone 0.483). A kernel fit of the
+    cubic's residual did: on the 5,000 random babbling poses of 23 Dec (runs/babble-full), held
+    out 0.428 -> 0.341 mm with 1,500 centres, 0.328 with all 5,000, 0.352 with 800. Fixed
+    (buffers), so training moves only the polynomial and the MLP around it."""
+
+    def __init__(self, d: int, n_out: int, centres: int):
+        super().__init__()
+        self.register_buffer("centres", torch.zeros(centres, d))
+        self.register_buffer("alpha", torch.zeros(centres, n_out))
+        self.register_buffer("scale", torch.zeros(()))  # 1 / (2 l^2)
+
+    def basis(self, x: torch.Tensor) -> torch.Tensor:
+        d2 = (x.pow(2).sum(1, keepdim=True) + self.centres.pow(2).sum(1)[None]
+              - 2.0 * x @ self.centres.T).clamp_min(0.0)
+        return torch.exp(-d2 * self.scale)  # (B, m)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.basis(x) @ self.alpha
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor, r: torch.Tensor, lengthscale: float, ridge: float,
+            centres: torch.Tensor) -> None:
+        """Least squares of r (N, n_out) on the basis at `centres` (m, d) of x (N, d), with the
+        kernel's own norm as the penalty: (K_nm' K_nm + ridge K_mm) alpha = K_nm' r."""
+        self.centres.copy_(centres)
+        self.scale.fill_(0.5 / lengthscale ** 2)
+        k_nm = self.basis(x).double()
+        k_mm = self.basis(centres).double()
+        m = len(centres)
+        a = k_nm.T @ k_nm + ridge * k_mm + 1e-8 * m * torch.eye(m, dtype=k_nm.dtype)
+        self.alpha.copy_(torch.linalg.solve(a, k_nm.T @ r.double()).float())
+
+
+class PolyMLP(nn.Module):
+    """x (B, d) in [-1, 1] -> (B, n_out): linear over [x, x_i x_j (i <= j), x^3] plus an MLP,
+    and with `kernel` centres a KernelPath over what the polynomial leaves."""
+
+    def __init__(self, d: int, n_out: int, hidden: int, layers: int, kernel: int = 0):
         super().__init__()
         i, j = poly_index(d)
         self.register_buffer("pi", i)
         self.register_buffer("pj", j)
         self.poly = nn.Linear(2 * d + len(i), n_out)
+        self.kernel = KernelPath(d, n_out, kernel) if kernel else None
         self.mlp = mlp(d, n_out, hidden, layers)
         nn.init.zeros_(self.mlp[-1].weight)  # starts as the polynomial alone
         nn.init.zeros_(self.mlp[-1].bias)
@@ -92,7 +136,8 @@ class PolyMLP(nn.Module):
         return torch.cat([x, x[:, self.pi] * x[:, self.pj], x ** 3], dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.poly(self.features(x)) + self.mlp(x)
+        y = self.poly(self.features(x)) + self.mlp(x)
+        return y if self.kernel is None else y + self.kernel(x)
 
     @torch.no_grad()
     def fit_poly(self, x: torch.Tensor, y: torch.Tensor, ridge: float = RIDGE) -> None:
@@ -110,7 +155,8 @@ class SelfModel(nn.Module):
     """`forward(u)`: (B, M) commands in [0, 1] -> (B, 468, 2) mm displacement from the neutral."""
 
     def __init__(self, motor_ids: tuple[int, ...], groups: dict[str, dict], hidden: int,
-                 layers: int, neutral_mm: np.ndarray, mm_per_px: float, poly: int = 0):
+                 layers: int, neutral_mm: np.ndarray, mm_per_px: float, poly: int = 0,
+                 kernel: int = 0):
         super().__init__()
         self.motor_ids = tuple(int(i) for i in motor_ids)
         self.groups = {g: {"cols": tuple(int(c) for c in v["cols"]),
@@ -119,11 +165,17 @@ class SelfModel(nn.Module):
         self.hidden, self.layers, self.mm_per_px = hidden, layers, float(mm_per_px)
         if poly not in (0, POLY_DEGREE):
             raise CheckpointError(f"polynomial degree {poly} is not 0 or {POLY_DEGREE}")
-        self.poly = int(poly)
-        net = PolyMLP if self.poly else mlp
-        self.nets = nn.ModuleDict({
-            g: net(len(v["cols"]), 2 * len(v["landmarks"]), hidden, layers)
-            for g, v in self.groups.items()})
+        self.poly, self.kernel = int(poly), int(kernel)
+        if self.kernel and not self.poly:
+            raise CheckpointError("a kernel path needs the polynomial path (poly 3)")
+
+        def net(d: int, n_out: int) -> nn.Module:
+            if not self.poly:
+                return mlp(d, n_out, hidden, layers)
+            return PolyMLP(d, n_out, hidden, layers, self.kernel)
+
+        self.nets = nn.ModuleDict({g: net(len(v["cols"]), 2 * len(v["landmarks"]))
+                                   for g, v in self.groups.items()})
         for g, v in self.groups.items():
             self.register_buffer(f"cols_{g}", torch.tensor(v["cols"], dtype=torch.long))
             self.register_buffer(f"lm_{g}", torch.tensor(v["landmarks"], dtype=torch.long))
@@ -149,7 +201,8 @@ class SelfModel(nn.Module):
     def save(self, path: str | Path, meta: dict) -> Path:
         return save_checkpoint(path, CHECKPOINT_KIND, {
             "motor_ids": list(self.motor_ids), "groups": self.groups, "hidden": self.hidden,
-            "layers": self.layers, "mm_per_px": self.mm_per_px, "poly": self.poly},
+            "layers": self.layers, "mm_per_px": self.mm_per_px, "poly": self.poly,
+            "kernel": self.kernel},
             {k: v.cpu() for k, v in self.state_dict().items()}, meta)
 
     @classmethod
@@ -157,7 +210,8 @@ class SelfModel(nn.Module):
         ck = load_checkpoint(path, CHECKPOINT_KIND, selfmodel_remedy(spec))
         a = ck["args"]
         model = cls(tuple(a["motor_ids"]), a["groups"], a["hidden"], a["layers"],
-                    np.zeros((NUM_LANDMARKS, 2)), a["mm_per_px"], a.get("poly", 0))
+                    np.zeros((NUM_LANDMARKS, 2)), a["mm_per_px"], a.get("poly", 0),
+                    a.get("kernel", 0))
         model.load_state_dict(ck["state"])
         model.eval()
         check_spec(ck["meta"], spec, path, model.motor_ids)
@@ -264,6 +318,37 @@ def choose_inputs(groups: dict[str, dict], commands: np.ndarray, disp_mm: np.nda
     return out, seen
 
 
+# Kernel path choices (x in [-1, 1] units), each group's pair chosen on a fifth of its training
+# rows. On the 5,000 random poses of 23 Dec, both groups chose lengthscale 0.6 and ridge 0.1
+# from (0.6, 0.8, 1.2) x (0.01, 0.03, 0.1), the grid's corner, so it reaches past it now.
+KERNEL_LENGTHSCALES = (0.4, 0.6, 0.8, 1.2)
+KERNEL_RIDGES = (0.03, 0.1, 0.3)
+
+
+def fit_kernel(net: PolyMLP, x: torch.Tensor, y: torch.Tensor, seed: int = 0) -> dict:
+    """Fit `net`'s kernel path to what its polynomial path leaves of y (N, n_out): the centres a
+    seeded draw of the rows, lengthscale and ridge those whose fit on four fifths of the rows
+    predicts the last fifth best, then the fit on all rows. Returns the choice, for the report."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        r = y - net.poly(net.features(x))
+    m = net.kernel.centres.shape[0]
+    centres = x[torch.randperm(len(x), generator=g)[:m]]
+    fit = torch.rand(len(x), generator=g) >= 0.2
+    best = (float("inf"), KERNEL_LENGTHSCALES[0], KERNEL_RIDGES[0])
+    base = float(r[~fit].view(int((~fit).sum()), -1, 2).norm(dim=-1).mean())
+    for ls in KERNEL_LENGTHSCALES:
+        for ridge in KERNEL_RIDGES:
+            net.kernel.fit(x[fit], r[fit], ls, ridge, centres)
+            with torch.no_grad():
+                e = r[~fit] - net.kernel(x[~fit])
+            err = float(e.view(len(e), -1, 2).norm(dim=-1).mean())
+            best = min(best, (err, ls, ridge))
+    net.kernel.fit(x, r, best[1], best[2], centres)
+    return {"kernel_centres": m, "kernel_lengthscale": best[1], "kernel_ridge": best[2],
+            "kernel_fifth_mm": round(best[0], 4), "poly_fifth_mm": round(base, 4)}
+
+
 # -- training -------------------------------------------------------------------------------
 
 def _tensors(ds: BabbleDataset, neutral_mm: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -324,13 +409,16 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
     groups, inputs = choose_inputs(own_groups, train.commands, y_tr.numpy(), cfg.seed,
                                    cfg.ridge)
     model = SelfModel(spec.expression_ids, groups, cfg.hidden, cfg.layers, neutral_mm,
-                      ds.mm_per_px, POLY_DEGREE)
+                      ds.mm_per_px, POLY_DEGREE, min(cfg.kernel_centres, len(train)))
     x_tr = (u_tr - 0.5) * 2.0
-    ridges = {}
+    ridges, kernels = {}, {}
     for g, net in model.nets.items():  # the polynomial path starts at the least-squares fit
         lm, cols = list(groups[g]["landmarks"]), list(groups[g]["cols"])
         ridges[g] = cfg.ridge if cfg.ridge is not None else inputs.get(g, {}).get("ridge", RIDGE)
-        net.fit_poly(x_tr[:, cols], y_tr[:, lm].reshape(len(y_tr), -1), ridges[g])
+        y_g = y_tr[:, lm].reshape(len(y_tr), -1)
+        net.fit_poly(x_tr[:, cols], y_g, ridges[g])
+        if net.kernel is not None:  # then the kernel path on what the polynomial leaves
+            kernels[g] = fit_kernel(net, x_tr[:, cols], y_g, cfg.seed)
     model.to(dev)
     u_tr, y_tr = u_tr.to(dev), y_tr.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -338,7 +426,8 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
     steps_per_epoch = max(1, math.ceil(n / cfg.batch))
     total = cfg.epochs * steps_per_epoch
     curve = {"epoch": [], "train_l1": [], "val_mm": []}
-    best = (float("inf"), -1, None)  # (val mm, epoch, state)
+    # the closed-form start competes with the epochs (-1: training never beat it)
+    best = (evaluate(model, val)["all"], -1, {k: v.clone() for k, v in model.state_dict().items()})
     gen = torch.Generator().manual_seed(cfg.seed)
     step, t0 = 0, time.perf_counter()
     bar = tqdm(range(cfg.epochs), desc="selfmodel", disable=not progress, unit="epoch")
@@ -374,6 +463,7 @@ def train_selfmodel(ds: BabbleDataset, spec: RobotSpec, cfg: SelfModelTrainConfi
                              "n_landmarks": len(v["landmarks"]), **inputs.get(g, {})}
                          for g, v in groups.items()},
               "device": str(dev), "poly_degree": POLY_DEGREE, "ridge": ridges,
+              "kernel": kernels,
               "parameters": sum(p.numel() for p in model.parameters()),
               "train_seconds": time.perf_counter() - t0, "curve": curve,
               "config": asdict(cfg), "metric": "mean L2 over landmarks, mm (dataset calibration)"}

@@ -24,8 +24,10 @@ from shared.robot_spec import RobotSpec
 # the share of reachable poses in the inverse network's batches; models/morpheus/README.md has
 # what each gave.
 # best epoch 0-1 of 120: no gain later; the ridge the shipped pair was made with (before the
-# chosen one: the chosen start alone gave 0.495 against its 0.496 mm there, not worth a new pair)
-SHIPPED_SELFMODEL: tuple[str, ...] = ("epochs=40", "ridge=0.1")
+# chosen one: the chosen start alone gave 0.495 against its 0.496 mm there, not worth a new
+# pair); no kernel path: the pair with one (held-out 0.446 mm against 0.496) closed the loop
+# 0.283 / 0.273 against this pair's 0.288 (models/morpheus/README.md), at 2.6 x the size
+SHIPPED_SELFMODEL: tuple[str, ...] = ("epochs=40", "ridge=0.1", "kernel_centres=0")
 SHIPPED_INVERSE: tuple[str, ...] = ()
 REACHABLE_SHARE = 0.5
 DATA_HELP = (f"babbling dataset (.npz; default the head's own, data/babble/<robot id>-<motors>-"

@@ -9,6 +9,7 @@ from services.inverse.selfmodel import (
     PolyMLP,
     SelfModel,
     choose_inputs,
+    fit_kernel,
     save_checkpoint,
 )
 from shared.device import resolve_device
@@ -69,6 +70,50 @@ def test_a_group_sees_every_motor_only_where_the_other_groups_motors_move_its_la
     assert chosen["lower"]["cols"] == (3, 4, 5) and seen["lower"]["sees"] == "own"
     assert seen["upper"]["fit_all_mm"] < 0.2 * seen["upper"]["fit_own_mm"]
     assert chosen["upper"]["landmarks"] == (0, 1)  # outputs stay partitioned
+
+
+def _bumpy(x: torch.Tensor) -> torch.Tensor:
+    """Two landmarks' (x, y) under a smooth map no cubic spans: a bump where two inputs act
+    together, and a sine."""
+    bump = torch.exp(-((x[:, 0] - 0.3) ** 2 + (x[:, 1] + 0.2) ** 2) / 0.3)
+    return torch.stack([bump, torch.sin(2.5 * x[:, 2]) * x[:, 3], bump * x[:, 4], x[:, 0]], 1)
+
+
+def test_the_kernel_path_learns_what_the_cubic_cannot_and_only_on_top_of_it():
+    rng = np.random.default_rng(2)
+    x = torch.as_tensor(rng.uniform(-1, 1, (1200, 5)), dtype=torch.float32)
+    y = _bumpy(x) + torch.as_tensor(rng.normal(0, 0.01, (1200, 4)), dtype=torch.float32)
+    xt = torch.as_tensor(rng.uniform(-1, 1, (400, 5)), dtype=torch.float32)
+    net = PolyMLP(5, 4, hidden=16, layers=1, kernel=400)
+    net.fit_poly(x, y, ridge=0.1)
+    with torch.no_grad():
+        cubic = float((net(xt) - _bumpy(xt)).abs().mean())
+    choice = fit_kernel(net, x, y, seed=0)
+    with torch.no_grad():
+        both = float((net(xt) - _bumpy(xt)).abs().mean())
+        # the kernel adds to the polynomial, it does not replace it
+        assert torch.allclose(net(xt), net.poly(net.features(xt)) + net.kernel(xt))
+    assert both < 0.45 * cubic, (cubic, both)  # unseen points (~0.3 x here), not the fitted
+    assert choice["kernel_fifth_mm"] < choice["poly_fifth_mm"]
+    assert net.kernel.centres.shape == (400, 5)
+
+
+def test_a_self_model_with_a_kernel_path_round_trips_its_checkpoint(tmp_path):
+    groups = {"upper": {"cols": (0, 1, 2), "landmarks": tuple(range(200))},
+              "lower": {"cols": (0, 1, 2), "landmarks": tuple(range(200, 468))}}
+    model = SelfModel((1, 2, 3), groups, 16, 1, np.ones((468, 2)), 0.5, poly=3, kernel=50)
+    for net in model.nets.values():  # any fitted state: the round trip is what is tested
+        x = torch.rand(80, 3) * 2 - 1
+        net.fit_poly(x, torch.randn(80, net.poly.out_features))
+        fit_kernel(net, x, torch.randn(80, net.poly.out_features))
+    p = model.save(tmp_path / "k.pt", {})
+    loaded, _ = SelfModel.load(p)
+    u = torch.rand(7, 3)
+    with torch.no_grad():
+        assert loaded.kernel == 50 and torch.equal(loaded.landmarks_mm(u), model.landmarks_mm(u))
+    with pytest.raises(ValueError, match="kernel_centres"):
+        from services.inverse.config import SelfModelTrainConfig
+        SelfModelTrainConfig(kernel_centres=-1)
 
 
 def test_a_checkpoint_of_the_first_format_plain_mlps_still_loads(tmp_path):
