@@ -100,6 +100,9 @@ def plot(path: Path, random_mm: dict[int, float], active_mm: dict[int, float]) -
     for name, d, style in (("random plan", random_mm, "o-"), ("active", active_mm, "s-")):
         ax.plot(list(d), list(d.values()), style, label=name)
     ax.set_xscale("log")
+    counts = sorted({*random_mm, *active_mm})
+    ax.set_xticks(counts, [f"{c:,}" for c in counts])  # the counts measured, not 10^k labels
+    ax.minorticks_off()
     ax.set_xlabel("babbling samples")
     ax.set_ylabel("held-out landmark error (mm)")
     ax.set_title("Self-model learning curve, twin through the services")
