@@ -207,6 +207,11 @@ class ModelConfig:
     # sigmoid (0, the checkpoints before it) reaches 0 only as its input goes to -inf, and the
     # trained model rested its jaw at 0.065 even on digital silence, where the truth is 0.
     output_margin: float = 0.0
+    # A closure gate on the decoder's last hidden state (closure_gate.py): its probability that
+    # the lips are closed on /p b m/ now mixes mouthClose, mouthPress and jawOpen towards that
+    # viseme's values. Off: the checkpoints before it. The encoder tells those frames apart from
+    # other stops (a linear probe: AUC 0.987) but the decoder under-fits the short closures.
+    closure_gate: bool = False
 
     def __post_init__(self):
         if self.d_model % self.n_heads:
@@ -345,6 +350,14 @@ class EmotionGuidedTransformer(Audio2BSModel):
         self.layers = nn.ModuleList(_DecoderLayer(cfg) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, NUM_BLENDSHAPES)
+        self.gate = None
+        if getattr(cfg, "closure_gate", False):
+            from services.audio2bs.closure_gate import gate_target
+
+            self.gate = nn.Linear(d, 1)
+            target, channels = gate_target()
+            self.register_buffer("gate_value", torch.as_tensor(target, dtype=torch.float32))
+            self.register_buffer("gate_mask", torch.as_tensor(channels, dtype=torch.float32))
         self.disentangled = not cfg.one_encoder
         self.content_past = sum(cfg.conv_kernel - 1 - f for f in cfg.enc_future)
         self.content_future = sum(cfg.enc_future)
@@ -413,12 +426,16 @@ class EmotionGuidedTransformer(Audio2BSModel):
         return content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
 
     def _output(self, h):
-        y = torch.sigmoid(self.head(self.norm(h)))  # (B, T, 33)
+        hn = self.norm(h)
+        y = torch.sigmoid(self.head(hn))  # (B, T, 33)
         m = self.cfg.output_margin
-        if m == 0.0:
+        if m != 0.0:
+            y = (1.0 + 2.0 * m) * y - m
+            y = y if self.training else y.clamp(0.0, 1.0)
+        if self.gate is None:
             return y
-        y = (1.0 + 2.0 * m) * y - m
-        return y if self.training else y.clamp(0.0, 1.0)
+        g = torch.sigmoid(self.gate(hn))  # (B, T, 1): P(lips closed on /p b m/ now)
+        return y + self.gate_mask * g * (self.gate_value - y)
 
 
 DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
