@@ -67,7 +67,7 @@ def _tiny_models(specs: list[RobotSpec], out: Path) -> dict[str, list[str]]:
 
     first = specs[0]
     ds, _ = twin_dataset(first, 800)
-    model, _ = train_selfmodel(ds, first, SelfModelTrainConfig(hidden=64, epochs=60),
+    model, _ = train_selfmodel(ds, first, SelfModelTrainConfig(hidden=64, epochs=60, kernel_centres=200),
                                progress=False)
     net, _ = train_inverse(model, Retargeter(default_rig(), model.neutral_mm.numpy()), first,
                            first.start_norm(first.expression_ids),

@@ -27,7 +27,7 @@ def checkpoints(tmp_path_factory):
     d = tmp_path_factory.mktemp("inverse")
     spec = load_spec(SPEC_PATH)
     ds, _ = twin_dataset(spec, 400)
-    model, _ = train_selfmodel(ds, spec, SelfModelTrainConfig(hidden=64, epochs=20),
+    model, _ = train_selfmodel(ds, spec, SelfModelTrainConfig(hidden=64, epochs=20, kernel_centres=200),
                                progress=False)
     model.save(d / "sm.pt", {"spec_hash": spec.spec_hash})
     net, _ = train_inverse(model, Retargeter(default_rig(), model.neutral_mm.numpy()), spec,

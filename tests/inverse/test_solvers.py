@@ -26,7 +26,8 @@ from shared.robot_spec import ROBOTS_DIR, load_spec
 from shared.virtual_face import default_rig
 from tests.inverse.twin_data import observe_mm, twin_dataset
 
-SMALL = SelfModelTrainConfig(hidden=128, layers=3, epochs=80, batch=128, lr=3e-3)
+# a small kernel path: the default 1,500 centres would slow the inverse trained through it
+SMALL = SelfModelTrainConfig(hidden=128, layers=3, epochs=80, batch=128, lr=3e-3, kernel_centres=200)
 
 
 def trained(spec_path, n):
