@@ -335,6 +335,10 @@ def fit_kernel(net: PolyMLP, x: torch.Tensor, y: torch.Tensor, seed: int = 0) ->
     m = net.kernel.centres.shape[0]
     centres = x[torch.randperm(len(x), generator=g)[:m]]
     fit = torch.rand(len(x), generator=g) >= 0.2
+    if int(fit.sum()) < 2 or int((~fit).sum()) < 2:  # too few rows to choose: 5,000 poses' pick
+        net.kernel.fit(x, r, 0.6, 0.1, centres)
+        return {"kernel_centres": m, "kernel_lengthscale": 0.6, "kernel_ridge": 0.1,
+                "kernel_fifth_mm": None, "poly_fifth_mm": None}
     best = (float("inf"), KERNEL_LENGTHSCALES[0], KERNEL_RIDGES[0])
     base = float(r[~fit].view(int((~fit).sum()), -1, 2).norm(dim=-1).mean())
     for ls in KERNEL_LENGTHSCALES:
