@@ -63,13 +63,11 @@ def fit_gate(net, mean: np.ndarray, std: np.ndarray, split, clips: int = 800, se
         gt = split.bs_of(int(i)).astype(np.float32)
         mel = split.mel_of(int(i))
         k = len(gt)
-        while k > 0:
-            try:
-                f = features.stack(mel, np.arange(k))
-                break
-            except ValueError:  # a clip whose last frame lacks its mel frames
-                k -= 1
-        f = (f - mean) / std
+        while k > 0 and features.stack_indices(np.arange(k)).max() >= len(mel):
+            k -= 1  # a clip whose last frames lack their mel frames
+        if k < 1:
+            continue
+        f = (features.stack(mel, np.arange(k)) - mean) / std
         xs.append(hidden_states(net, f, int(split.emotion[i]), float(split.intensity[i])))
         ys.append(lip_closure(gt[:k]) > CLOSED)
     x, y = np.vstack(xs), np.concatenate(ys)
