@@ -25,6 +25,16 @@ from shared.boards.base import (
 )
 from shared.robot_spec import Board
 
+try:  # pyserial's POSIX port lets termios.error (not an OSError) out of a vanished pty or tty
+    from termios import error as _TermiosError
+except ImportError:  # not POSIX: no termios, nothing of the kind to catch
+    class _TermiosError(Exception):
+        pass
+
+# What a port that went away raises: SerialException is an OSError; ValueError: a closed port;
+# termios.error: a flush (reset_input_buffer) on a pty whose other end closed.
+PORT_ERRORS = (OSError, ValueError, _TermiosError)
+
 log = logging.getLogger("morpheus.actuation.driver")
 
 
@@ -66,7 +76,7 @@ class SerialLine:
         if last:
             try:
                 self.port.close()
-            except (OSError, ValueError) as e:
+            except PORT_ERRORS as e:
                 log.debug("port %s: close: %s", self.path, e)
 
 
@@ -133,7 +143,7 @@ class ServoDriver:
             return 0
         try:
             self.port.write(data)
-        except (OSError, ValueError) as e:  # SerialException is an OSError; ValueError: closed
+        except PORT_ERRORS as e:
             self.line.broken = True
             raise BoardLost(f"board {self.board.name}: write failed ({e})") from e
         self.bytes_sent += len(data)
@@ -149,7 +159,7 @@ class ServoDriver:
                         self.port.reset_input_buffer()
                         self._write(query)
                         return read()
-                    except (OSError, ValueError) as e:
+                    except PORT_ERRORS as e:
                         self.line.broken = True
                         raise BoardLost(f"board {self.board.name}: {what} failed ({e})") from e
             if time.monotonic() > deadline:
@@ -198,7 +208,7 @@ class ServoDriver:
             question = self.codec.health(channels)
             try:
                 self.port.reset_input_buffer()
-            except (OSError, ValueError) as e:
+            except PORT_ERRORS as e:
                 self.line.broken = True
                 raise BoardLost(f"board {self.board.name}: port failed ({e})") from e
             self._reply.clear()
@@ -219,7 +229,7 @@ class ServoDriver:
             waiting = self.port.in_waiting
             if waiting:
                 self._reply += self.port.read(min(waiting, n - len(self._reply)))
-        except (OSError, ValueError) as e:
+        except PORT_ERRORS as e:
             self.line.broken = True
             raise BoardLost(f"board {self.board.name}: read failed ({e})") from e
         if len(self._reply) < n:

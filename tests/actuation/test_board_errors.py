@@ -6,6 +6,7 @@ import logging
 import os
 
 import numpy as np
+import pytest
 
 from services.actuation.driver import make_driver_factory
 from services.actuation.supervisor import RECOVERING, RUNNING, STARTUP, BoardLink
@@ -119,3 +120,33 @@ def test_actuation_reports_a_board_error_and_drives_the_head_back(tmp_path):
         finally:
             rc, out, _ = stop(proc)
         assert rc == 0, out
+
+
+def test_a_port_whose_pty_vanished_mid_health_check_is_a_lost_board_not_a_crash():
+    """pyserial lets termios.error (not an OSError) out of reset_input_buffer when the other end
+    of a pty closed (seen when a twin stopped under actuation's health check: actuation exited 1)."""
+    import termios
+
+    from services.actuation.driver import BoardLost, ServoDriver
+    from shared.robot_spec import load_spec
+
+    class VanishedPort:
+        in_waiting = 0
+
+        def write(self, data):
+            return len(data)
+
+        def read(self, size=1):
+            return b""
+
+        def reset_input_buffer(self):
+            raise termios.error(5, "Input/output error")
+
+        def close(self):
+            pass
+
+    board = load_spec().boards[0]
+    driver = ServoDriver(board, VanishedPort())
+    with pytest.raises(BoardLost, match="port failed"):
+        driver.start_health_check([0])
+    assert driver.line.broken  # the next connect opens the port afresh
