@@ -33,14 +33,8 @@ def hidden_states(net, feats, emotion: int, intensity: float, style: int = 0):
 
     x = torch.as_tensor(feats, dtype=torch.float32)[None]
     with torch.no_grad():
-        c = net.encode_content(x)
-        z = net.label_emotion(torch.tensor([emotion]))
-        inten = torch.tensor([float(intensity)])
-        guide = net._guide(z, inten, torch.tensor([style]))
-        h = net._decoder_input(c, z, inten)
-        mask = torch.ones(1, x.shape[1])
-        for layer in net.layers:
-            h = layer(h, mask, guide)
+        h = net.decode_hidden(net.encode_content(x), None, net.label_emotion(torch.tensor([emotion])),
+                              torch.tensor([float(intensity)]), torch.tensor([style]))
         return net.norm(h)[0].numpy()
 
 
@@ -87,9 +81,9 @@ def attach_gate(checkpoint, out, split, clips: int = 800, seed: int = 0) -> dict
 
     from services.audio2bs.model import (
         build_model,
-        config_dict,
         load_checkpoint,
         model_from_checkpoint,
+        save_checkpoint,
     )
 
     ck = load_checkpoint(Path(checkpoint))
@@ -102,10 +96,9 @@ def attach_gate(checkpoint, out, split, clips: int = 800, seed: int = 0) -> dict
     with torch.no_grad():
         gated.gate.weight.copy_(torch.as_tensor(w)[None])
         gated.gate.bias.fill_(b)
-    ck["state_dict"] = gated.state_dict()
-    ck["model_config"] = config_dict(gated.cfg)
-    ck["closure_gate"] = report
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(ck, out)
+    # everything else the checkpoint carried (recogniser, training record) goes with it
+    kept = {k: v for k, v in ck.items() if k not in (
+        "kind", "version", "architecture", "model_config", "state_dict", "norm_mean", "norm_std",
+        "git", "closure_gate")}
+    save_checkpoint(out, gated, mean, std, **kept, closure_gate=report)
     return report

@@ -381,12 +381,16 @@ class EmotionGuidedTransformer(Audio2BSModel):
         return self.label_emb(labels)
 
     def decode(self, content, mask, z, intensity, style):
+        return self._output(self.decode_hidden(content, mask, z, intensity, style))
+
+    def decode_hidden(self, content, mask, z, intensity, style):
+        """The decoder's last hidden state (B, T, d), before its norm and output head."""
         mask = _ones(content) if mask is None else mask
         guide = self._guide(z, intensity, style)
         h = self._decoder_input(content, z, intensity)
         for layer in self.layers:
             h = layer(h, mask, guide)
-        return self._output(h)
+        return h
 
     def decode_stages(self, z, intensity, style):
         """The decoder input, then one stage per layer (each caches its rows, so a chunk costs
