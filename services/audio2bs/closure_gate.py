@@ -16,6 +16,7 @@ from shared.blendshapes import INDEX, NUM_BLENDSHAPES, lip_closure
 
 GATE_CHANNELS = ("mouthClose", "mouthPressLeft", "mouthPressRight", "jawOpen")
 CLOSED = 0.3  # a frame is "closed" where the truth's lip closure exceeds this (its peak ~0.55)
+GATE_KEYS = frozenset({"gate.weight", "gate.bias", "gate_value", "gate_mask"})  # its state_dict
 
 
 def gate_target() -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +93,7 @@ def attach_gate(checkpoint, out, split, clips: int = 800, seed: int = 0) -> dict
     w, b, report = fit_gate(net, mean, std, split, clips, seed)
     gated = build_model(replace(net.cfg, closure_gate=True)).eval()
     missing = gated.load_state_dict(net.state_dict(), strict=False).missing_keys
-    assert set(missing) <= {"gate.weight", "gate.bias", "gate_value", "gate_mask"}, missing
+    assert set(missing) <= GATE_KEYS, missing
     with torch.no_grad():
         gated.gate.weight.copy_(torch.as_tensor(w)[None])
         gated.gate.bias.fill_(b)

@@ -33,7 +33,13 @@ from typing import ClassVar
 import numpy as np
 import torch
 from torch import nn
-from torch.nn.functional import cross_entropy, gelu, pad, scaled_dot_product_attention
+from torch.nn.functional import (
+    binary_cross_entropy_with_logits,
+    cross_entropy,
+    gelu,
+    pad,
+    scaled_dot_product_attention,
+)
 
 from services.audio2bs.features import FEAT_DIM
 from shared.blendshapes import NUM_BLENDSHAPES, lip_closure
@@ -355,6 +361,10 @@ class EmotionGuidedTransformer(Audio2BSModel):
             from services.audio2bs.closure_gate import gate_target
 
             self.gate = nn.Linear(d, 1)
+            # start nearly shut (g ~ 0.05, about the share of closed frames), so a network
+            # trained with the gate from scratch does not begin with half a closure everywhere
+            nn.init.zeros_(self.gate.weight)
+            nn.init.constant_(self.gate.bias, -3.0)
             target, channels = gate_target()
             self.register_buffer("gate_value", torch.as_tensor(target, dtype=torch.float32))
             self.register_buffer("gate_mask", torch.as_tensor(channels, dtype=torch.float32))
@@ -428,6 +438,17 @@ class EmotionGuidedTransformer(Audio2BSModel):
     def _decoder_input(self, content, z, intensity):
         inten = intensity.to(z.dtype)[:, None]
         return content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
+
+    def gate_logits(self, h):
+        """(B, T) the closure gate's logit of P(lips closed on /p b m/ now) from the decoder's
+        last hidden state (decode_hidden); only for a model built with closure_gate."""
+        return self.gate(self.norm(h))[..., 0]
+
+    def decode_gated(self, content, mask, z, intensity, style):
+        """(frames, gate logits or None): decode, plus what the training loss needs to teach
+        the gate where the lips close."""
+        h = self.decode_hidden(content, mask, z, intensity, style)
+        return self._output(h), (None if self.gate is None else self.gate_logits(h))
 
     def _output(self, h):
         hn = self.norm(h)
@@ -554,6 +575,10 @@ class LossWeights:
     # under L1 it predicts the median: closed where closure is more likely than not, open
     # elsewhere, which is what a viewer sees as a bilabial.
     closure_l1: float = 0.0
+    # Binary cross-entropy of the closure gate (a model built with closure_gate) against the
+    # truth's closed frames (closure_gate.CLOSED): teaches the gate with the network, where
+    # the landmark loss alone pays it little for a few closed frames per clip.
+    gate: float = 0.0
 
 
 def _closure_l1(pred, target, mask):
@@ -567,6 +592,15 @@ def _masked_closure(pred, target, mask):
     cp, cg = lip_closure(pred), lip_closure(target)
     w = torch.maximum(cg, cp.detach()).clamp_min(0.0) * mask
     return (w * (cp - cg) ** 2).sum() / w.sum().clamp_min(1e-3)
+
+
+def _masked_gate(logits, target, mask):
+    """Mean binary cross-entropy of the gate's logits against the truth's closed frames."""
+    from services.audio2bs.closure_gate import CLOSED
+
+    closed = (lip_closure(target) > CLOSED).to(logits.dtype)
+    bce = binary_cross_entropy_with_logits(logits, closed, reduction="none")
+    return (bce * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def _masked_mse(pred, target, mask):
@@ -630,7 +664,10 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
     use_landmarks = weights.landmark > 0
     if use_landmarks and basis is None:  # callers in a loop pass it once (train.py)
         basis = landmark_basis(device)
-    own = net.decode(c, mask, z, inten, style)
+    gated = weights.gate > 0 and getattr(net, "gate", None) is not None
+    own, own_gate = net.decode_gated(c, mask, z, inten, style) if gated else (
+        net.decode(c, mask, z, inten, style), None)
+    gate = _masked_gate(own_gate, t["own"], mask) if gated else None
     out["self"] = _masked_mse(own, t["own"], mask)
     vel = _velocity(own, t["own"], mask)
     lm = _masked_landmark(own, t["own"], mask, basis) if use_landmarks else None
@@ -638,7 +675,10 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
         # swap the emotion source within each pair: sequence 2k gets z of 2k+1 and vice versa
         n = feat.shape[0]
         swap = torch.arange(n, device=feat.device).view(-1, 2).flip(1).reshape(-1)
-        cross = net.decode(c, mask, z[swap], inten[swap], style[swap])
+        args = (c, mask, z[swap], inten[swap], style[swap])
+        cross, cross_gate = net.decode_gated(*args) if gated else (net.decode(*args), None)
+        if gated:
+            gate = 0.5 * (gate + _masked_gate(cross_gate, t["other"], mask))
         out["cross"] = _masked_mse(cross, t["other"], mask)
         vel = 0.5 * (vel + _velocity(cross, t["other"], mask))
         if use_landmarks:
@@ -657,10 +697,12 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
         else:
             v = torch.zeros((), device=feat.device)
         out[key] = v
+    out["gate"] = gate if gated else torch.zeros((), device=feat.device)
     out["total"] = (weights.cross * out["cross"] + weights.self * out["self"]
                     + weights.velocity * vel + weights.emotion * out["emotion"]
                     + weights.tie * out["tie"] + weights.landmark * out["landmark"]
-                    + weights.closure * out["closure"] + weights.closure_l1 * out["closure_l1"])
+                    + weights.closure * out["closure"] + weights.closure_l1 * out["closure_l1"]
+                    + weights.gate * out["gate"])
     with torch.no_grad():
         out["emotion_acc"] = (logits.argmax(-1) == emotion).float().mean()
     return out

@@ -54,6 +54,7 @@ class TrainConfig:
     lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
     lambda_closure: float = 0.0  # lip closure, off (model.LossWeights.closure says why)
     lambda_closure_l1: float = 0.0  # absolute lip-closure error (model.LossWeights.closure_l1)
+    lambda_gate: float = 0.0  # the closure gate's cross-entropy (model.LossWeights.gate)
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them
@@ -82,7 +83,8 @@ class TrainConfig:
         return LossWeights(cross=self.lambda_cross, self=self.lambda_self,
                            velocity=self.lambda_velocity, emotion=self.lambda_emotion,
                            tie=self.lambda_tie, landmark=self.lambda_landmark,
-                           closure=self.lambda_closure, closure_l1=self.lambda_closure_l1)
+                           closure=self.lambda_closure, closure_l1=self.lambda_closure_l1,
+                           gate=self.lambda_gate)
 
 
 
@@ -190,7 +192,13 @@ def train(train_split: Split, val_split: Split, cfg: TrainConfig, run_dir: Path,
     net = build_model(cfg.model).to(device)
     if init is not None:
         ck = load_checkpoint(Path(init))
-        net.load_state_dict(ck["state_dict"])
+        from services.audio2bs.closure_gate import GATE_KEYS
+
+        # a start without a closure gate gets the new model's (closed) one
+        keys = net.load_state_dict(ck["state_dict"], strict=False)
+        if keys.unexpected_keys or not set(keys.missing_keys) <= GATE_KEYS:
+            raise ValueError(f"{init} does not fit this model: missing {keys.missing_keys}, "
+                             f"unexpected {keys.unexpected_keys}")
         mean, std = np.asarray(ck["norm_mean"]), np.asarray(ck["norm_std"])
         log.info("fine-tuning from %s (its step %s)", init, ck.get("step"))
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

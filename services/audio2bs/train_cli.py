@@ -52,6 +52,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output-margin", type=float, default=None,
                    help="the decoder's output margin (model.ModelConfig.output_margin); with "
                         "--init the checkpoint's model config is kept otherwise")
+    p.add_argument("--closure-gate", type=float, default=None, metavar="WEIGHT",
+                   help="train with the closure gate (model.ModelConfig.closure_gate), its "
+                        "cross-entropy weighted by WEIGHT (model.LossWeights.gate); with --init "
+                        "a checkpoint without a gate starts with a closed one")
     p.add_argument("--rebuild-corpus", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -80,8 +84,10 @@ def run_train(args: argparse.Namespace) -> int:
         if args.init:
             init = _fine_tune_start(CHECKPOINTS[ab] if args.init == "shipped" else
                                     Path(args.init), kw, args)
-        elif args.output_margin is not None:
-            kw["model"] = replace(default_model_config(), output_margin=args.output_margin)
+        elif _model_overrides(args):
+            kw["model"] = replace(default_model_config(), **_model_overrides(args))
+        if args.closure_gate is not None:
+            kw["lambda_gate"] = args.closure_gate
         if args.lr:
             steps = kw.get("steps", TrainConfig.steps)  # the warm-up: a tenth, at most 100
             kw.update(lr=args.lr, lr_min=args.lr / 20, warmup=min(100, steps // 10))
@@ -100,6 +106,16 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_overrides(args: argparse.Namespace) -> dict:
+    """The model-config fields the command line sets (--output-margin, --closure-gate)."""
+    out = {}
+    if args.output_margin is not None:
+        out["output_margin"] = args.output_margin
+    if args.closure_gate is not None:
+        out["closure_gate"] = True
+    return out
+
+
 def _fine_tune_start(checkpoint: Path, kw: dict, args: argparse.Namespace) -> Path:
     """`--init`: a copy of `checkpoint` to start from (the run may overwrite the original), and
     its model config (with --output-margin applied) into `kw`."""
@@ -112,9 +128,7 @@ def _fine_tune_start(checkpoint: Path, kw: dict, args: argparse.Namespace) -> Pa
         raise SystemExit(f"--init: no checkpoint at {checkpoint} to fine-tune; train it first")
     ck = load_checkpoint(checkpoint)
     model = config_from_dict(type(TrainConfig().model), ck["model_config"])
-    if args.output_margin is not None:
-        model = replace(model, output_margin=args.output_margin)
-    kw["model"] = model
+    kw["model"] = replace(model, **_model_overrides(args))
     start = args.runs / f"init-{Path(checkpoint).name}"
     start.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(checkpoint, start)

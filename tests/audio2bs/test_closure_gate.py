@@ -76,3 +76,56 @@ def test_attaching_a_gate_writes_a_gated_checkpoint_that_loads_and_keeps_the_net
     with torch.no_grad():
         assert torch.equal(gated.head.weight, net.head.weight)  # the network is not refitted
         assert gated.gate.weight.abs().sum() > 0
+
+
+def _pair_batch(rng, pairs: int = 6, frames: int = 40):
+    """Pseudo-pairs whose lips close over one loud stretch of each clip (both clips of a pair
+    share their timeline here, so `other` is `own`)."""
+    feat = rng.normal(0, 1, (2 * pairs, frames, 256)).astype(np.float32)
+    own = np.zeros((2 * pairs, frames, 33), np.float32)
+    for k in range(2 * pairs):
+        a = 4 + (k * 7) % 28
+        own[k, a:a + 5, INDEX["mouthClose"]] = 0.35
+        own[k, a:a + 5, [INDEX["mouthPressLeft"], INDEX["mouthPressRight"]]] = 0.45
+        feat[k, a:a + 5, :16] += 3.0
+    n = 2 * pairs
+    return {"feat": feat, "mask": np.ones((n, frames), np.float32), "own": own, "other": own,
+            "emotion": np.zeros(n, np.int64), "intensity": np.ones(n, np.float32),
+            "style": np.zeros(n, np.int64), "label_ctl": np.zeros(n, bool)}
+
+
+def test_a_gate_trained_with_the_network_learns_where_the_lips_close():
+    from sklearn.metrics import roc_auc_score
+
+    from services.audio2bs.model import LossWeights, reconstruction_losses
+
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    net = build_model(ModelConfig(closure_gate=True, **TINY))
+    weights = LossWeights(landmark=0.0, gate=1.0)
+    batch = _pair_batch(rng)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    first = None
+    for _ in range(80):
+        out = reconstruction_losses(net, batch, weights)
+        first = float(out["gate"].detach()) if first is None else first
+        opt.zero_grad()
+        out["total"].backward()
+        opt.step()
+    net.eval()
+    test = _pair_batch(np.random.default_rng(1))
+    x = torch.as_tensor(test["feat"])
+    with torch.no_grad():
+        z = net.label_emotion(torch.zeros(len(x), dtype=torch.long))
+        _, logits = net.decode_gated(net.encode_content(x), None, z, torch.ones(len(x)),
+                                     torch.zeros(len(x), dtype=torch.long))
+    closed = lip_closure(test["own"]) > 0.3
+    assert float(out["gate"].detach()) < 0.5 * first  # the cross-entropy term trains the gate
+    assert roc_auc_score(closed.ravel(), logits.numpy().ravel()) > 0.95  # on clips never seen
+
+
+def test_a_fresh_gate_starts_nearly_shut():
+    net = build_model(ModelConfig(closure_gate=True, **TINY)).eval()
+    with torch.no_grad():
+        g = torch.sigmoid(net.gate_logits(torch.randn(2, 5, 32)))
+    assert torch.all(g < 0.06)  # ~ the share of closed frames, not half a closure everywhere

@@ -127,18 +127,41 @@ def test_fine_tuning_starts_from_the_checkpoints_weights_and_says_so(tiny_corpus
     assert tuned["initialised_from"] == str(tmp_path / "a.pt")
 
 
+def test_a_network_without_a_gate_fine_tunes_into_one_with_its_gate_learning(tiny_corpus,
+                                                                               tmp_path):
+    from dataclasses import replace
+
+    tr, te = tiny_corpus
+    train(tr, te, _cfg(steps=4, eval_every=4), tmp_path / "a", progress=False,
+          out=tmp_path / "a.pt")
+    start = load_checkpoint(tmp_path / "a.pt")
+    cfg = _cfg(steps=6, eval_every=3, lambda_gate=0.5, model=replace(TINY, closure_gate=True))
+    r = train(tr, te, cfg, tmp_path / "b", progress=False, out=tmp_path / "b.pt",
+              init=tmp_path / "a.pt")
+    tuned = load_checkpoint(tmp_path / "b.pt")
+    assert tuned["model_config"]["closure_gate"] and "gate.weight" in tuned["state_dict"]
+    assert not torch.equal(tuned["state_dict"]["gate.weight"], torch.zeros_like(
+        tuned["state_dict"]["gate.weight"]))  # the cross-entropy moved the fresh gate
+    assert all(h["train"]["gate"] > 0 for h in r["history"])  # and it was in the loss
+    assert set(start["state_dict"]) < set(tuned["state_dict"])
+
+
 def test_the_cli_fine_tunes_from_a_copy_of_the_checkpoint_with_its_config_and_a_new_margin(
         tmp_path):
     import argparse
 
     from services.audio2bs.train_cli import CHECKPOINTS, _fine_tune_start
 
-    args = argparse.Namespace(output_margin=0.1, runs=tmp_path)
+    args = argparse.Namespace(output_margin=0.1, closure_gate=None, runs=tmp_path)
     kw: dict = {}
     start = _fine_tune_start(CHECKPOINTS["none"], kw, args)
     shipped = load_checkpoint(CHECKPOINTS["none"])
     assert start != CHECKPOINTS["none"] and start.read_bytes() == CHECKPOINTS["none"].read_bytes()
-    assert kw["model"].output_margin == 0.1
+    assert kw["model"].output_margin == 0.1 and not kw["model"].closure_gate
+    gated: dict = {}
+    _fine_tune_start(CHECKPOINTS["none"], gated, argparse.Namespace(
+        output_margin=None, closure_gate=0.5, runs=tmp_path))
+    assert gated["model"].closure_gate and gated["model"].output_margin == 0.0
     assert kw["model"].d_model == shipped["model_config"]["d_model"]
     with pytest.raises(SystemExit, match="no checkpoint"):
         _fine_tune_start(tmp_path / "missing.pt", {}, args)
