@@ -147,13 +147,15 @@ def _mm_per_px(spec) -> float:
     return mm
 
 
-def _selfmodel(spec):
-    """The head's frozen self-model, for the report's model view; None (with a warning) when the
-    checkpoint cannot be read, since the measurement itself does not need it."""
+def _selfmodel(spec, inverse_set: list[str] | None = None):
+    """The self-model the inverse service runs with (the head's own, or the one --inverse-set
+    names), for the report's model view; None (with a warning) when the checkpoint cannot be
+    read, since the measurement itself does not need it."""
     from services.inverse.config import InverseConfig
     from services.inverse.selfmodel import CheckpointError, SelfModel
+    from shared.config import load_config, parse_sets
 
-    path = InverseConfig().selfmodel_path(spec)
+    path = load_config(InverseConfig, overrides=parse_sets(inverse_set)).selfmodel_path(spec)
     try:
         model, _ = SelfModel.load(path, spec)
     except (OSError, CheckpointError, ValueError) as e:
@@ -300,7 +302,7 @@ def run(args) -> int:
     for u in failed:
         print(f"not scored: {u.emotion} {u.sentence!r}: {u.head_reason}", file=sys.stderr)
     session = load_session(out / "session.mcap", spec.robot_id)
-    selfmodel = _selfmodel(spec)
+    selfmodel = _selfmodel(spec, args.inverse_set)
     result = score(session, utterances, mm_per_px, selfmodel,
                    spec.start_norm(selfmodel.motor_ids) if selfmodel is not None else None)
     per, j = result.pop("_per"), result.pop("_lag_index")

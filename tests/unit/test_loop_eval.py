@@ -73,3 +73,14 @@ def test_inverse_settings_for_a_head_it_does_not_start_are_refused_before_perfor
     assert args.inverse_set == ["solver=refined"]
     with pytest.raises(ValueError, match="running head's inverse service"):
         run(args)
+
+
+def test_the_model_view_uses_the_self_model_the_inverse_was_told_to_run_with(tmp_path, capsys):
+    from morpheus.perform.loop_eval import _selfmodel
+    from shared.robot_spec import load_spec
+
+    spec = load_spec()
+    assert _selfmodel(spec) is not None  # the head's own
+    missing = tmp_path / "other-selfmodel.pt"
+    assert _selfmodel(spec, [f"selfmodel={missing}"]) is None  # that one, not the head's own
+    assert str(missing) in capsys.readouterr().err
