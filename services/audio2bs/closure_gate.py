@@ -3,10 +3,12 @@
 Measured on `audio2bs.pt` (models/audio2bs/README.md, "Why the closures are missed"): the content
 encoder tells bilabial frames from the frames of other stops at AUC 0.987 with a linear probe, but
 the decoder reaches 80 % of the truth's closure on 29 % of held-out bilabials (on 16 % of the
-training clips' own: it under-fits the short ones). The gate is a logistic regression on the
-decoder's last hidden state (after its layer norm), fitted after training on the training split:
-its probability g that the lips are closed now mixes the /p b m/ viseme's shapes in,
-y' = y + g (PP - y) on mouthClose, mouthPress and jawOpen. The network is not changed.
+training clips' own: it under-fits the short ones). The gate is a logistic read-out of the
+decoder's last hidden state (after its layer norm): its probability g that the lips are closed
+now mixes the /p b m/ viseme's shapes in, y' = y + g (PP - y) on mouthClose, mouthPress and
+jawOpen. The shipped networks train it with the rest (model.LossWeights.gate: its cross-entropy
+against the truth's closed frames); `attach_gate` fits one after the fact on a network trained
+without it (the network unchanged), which closes as many but costs more LVE.
 """
 from __future__ import annotations
 

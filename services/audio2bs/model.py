@@ -215,8 +215,10 @@ class ModelConfig:
     output_margin: float = 0.0
     # A closure gate on the decoder's last hidden state (closure_gate.py): its probability that
     # the lips are closed on /p b m/ now mixes mouthClose, mouthPress and jawOpen towards that
-    # viseme's values. Off: the checkpoints before it. The encoder tells those frames apart from
-    # other stops (a linear probe: AUC 0.987) but the decoder under-fits the short closures.
+    # viseme's values. False: the checkpoints before 23 Dec (default_model_config turns it on).
+    # The encoder tells those frames apart from other stops (a linear probe: AUC 0.987) but a
+    # decoder without it under-fits the short closures; trained with its own cross-entropy
+    # (LossWeights.gate) it reaches 82 % of them (29 % without).
     closure_gate: bool = False
 
     def __post_init__(self):
@@ -467,11 +469,13 @@ DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
 
 
 def default_model_config() -> ModelConfig:
-    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size. Its
-    output margin stays 0: a margin of 0.1 helped a fine-tune on real speech, but trained from
-    scratch (on the FACS templates proposed 22 Dec) it closed the lips on 7 % of /p b m/ where the
-    same training without it closed 16 % (models/audio2bs/README.md)."""
-    return ModelConfig()
+    """What `morpheus train audio2bs` builds: the shipped architecture at its shipped size, with
+    the closure gate (trained with the network: TrainConfig.lambda_gate). Its output margin
+    stays 0: a margin of 0.1 helped a fine-tune on real speech, but trained from scratch without
+    a gate (on the FACS templates proposed 22 Dec) it closed the lips on 7 % of /p b m/ where the
+    same training without it closed 16 %; with the gate it is measured, not yet shipped
+    (models/audio2bs/README.md)."""
+    return ModelConfig(closure_gate=True)
 
 
 # -- building, checkpoints --------------------------------------------------------------------

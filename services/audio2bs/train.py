@@ -54,7 +54,11 @@ class TrainConfig:
     lambda_landmark: float = 0.1  # mm^2 on the virtual face (model.LossWeights.landmark)
     lambda_closure: float = 0.0  # lip closure, off (model.LossWeights.closure says why)
     lambda_closure_l1: float = 0.0  # absolute lip-closure error (model.LossWeights.closure_l1)
-    lambda_gate: float = 0.0  # the closure gate's cross-entropy (model.LossWeights.gate)
+    # The closure gate's cross-entropy (model.LossWeights.gate; a model with closure_gate).
+    # Trained from scratch with it (held-out, 23 Dec, same forest): bilabial closures 0.288 ->
+    # 0.821, LVE 1.294 -> 1.274 mm (label given 1.212 -> 1.179); weight 2 in a 300-step
+    # fine-tune cost 9 % more label LVE than 0.5.
+    lambda_gate: float = 0.5
     label_control_p: float = 0.25  # fraction of decodes driven by the label embedding
     style_known_p: float = 0.7  # fraction of decodes told the speaker's style (else style 0)
     real_pair_fraction: float = 0.15  # pairs drawn from the real recordings, when the corpus has them

@@ -53,9 +53,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="the decoder's output margin (model.ModelConfig.output_margin); with "
                         "--init the checkpoint's model config is kept otherwise")
     p.add_argument("--closure-gate", type=float, default=None, metavar="WEIGHT",
-                   help="train with the closure gate (model.ModelConfig.closure_gate), its "
-                        "cross-entropy weighted by WEIGHT (model.LossWeights.gate); with --init "
-                        "a checkpoint without a gate starts with a closed one")
+                   help="the closure gate's cross-entropy weight (model.LossWeights.gate; "
+                        "default: the config's 0.5 with the gate on); 0 trains without a gate; "
+                        "with --init, a checkpoint without a gate starts with a closed one")
     p.add_argument("--rebuild-corpus", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -112,7 +112,7 @@ def _model_overrides(args: argparse.Namespace) -> dict:
     if args.output_margin is not None:
         out["output_margin"] = args.output_margin
     if args.closure_gate is not None:
-        out["closure_gate"] = True
+        out["closure_gate"] = args.closure_gate > 0
     return out
 
 

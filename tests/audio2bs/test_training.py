@@ -157,11 +157,14 @@ def test_the_cli_fine_tunes_from_a_copy_of_the_checkpoint_with_its_config_and_a_
     start = _fine_tune_start(CHECKPOINTS["none"], kw, args)
     shipped = load_checkpoint(CHECKPOINTS["none"])
     assert start != CHECKPOINTS["none"] and start.read_bytes() == CHECKPOINTS["none"].read_bytes()
-    assert kw["model"].output_margin == 0.1 and not kw["model"].closure_gate
-    gated: dict = {}
-    _fine_tune_start(CHECKPOINTS["none"], gated, argparse.Namespace(
-        output_margin=None, closure_gate=0.5, runs=tmp_path))
-    assert gated["model"].closure_gate and gated["model"].output_margin == 0.0
+    assert kw["model"].output_margin == 0.1
+    assert kw["model"].closure_gate == shipped["model_config"].get("closure_gate", False)
+    for weight, gated in ((0.0, False), (0.5, True)):  # --closure-gate 0 / 0.5
+        chosen: dict = {}
+        _fine_tune_start(CHECKPOINTS["none"], chosen, argparse.Namespace(
+            output_margin=None, closure_gate=weight, runs=tmp_path))
+        assert chosen["model"].closure_gate is gated
+        assert chosen["model"].output_margin == shipped["model_config"]["output_margin"]
     assert kw["model"].d_model == shipped["model_config"]["d_model"]
     with pytest.raises(SystemExit, match="no checkpoint"):
         _fine_tune_start(tmp_path / "missing.pt", {}, args)
