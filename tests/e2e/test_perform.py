@@ -132,7 +132,9 @@ def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
         n = int(run.speech.duration_s * 30)
         track, rest = detected_track(session, run.t0_ns, n)
         disp = track[:, UPPER] - rest[UPPER]  # (T, U, 2) px
-        signatures[emotion] = np.nanmean(disp, axis=0).ravel()
+        # the median over time: an idle blink (a few frames) is not the expression; with the
+        # mean, one blink made angry-twice differ by 1.06 px on a fresh clone (0.23-0.32 without)
+        signatures[emotion] = np.nanmedian(disp, axis=0).ravel()
         assert np.isfinite(signatures[emotion]).all(), f"no face detected during {emotion}"
     def distance(a, b):
         return float(np.linalg.norm(signatures[a] - signatures[b]) / np.sqrt(len(UPPER)))
