@@ -154,6 +154,12 @@ class Audio2BSModel(nn.Module, metaclass=ABCMeta):
         """content (B, T, d) -> frames (B, T, 33)."""
         raise NotImplementedError
 
+    def decode_gated(self, content: torch.Tensor, mask: torch.Tensor | None, z: torch.Tensor,
+                     intensity: torch.Tensor, style: torch.Tensor):
+        """(frames, closure-gate logits (B, T) or None): what the training loss needs to teach a
+        closure gate where the lips close. A model without one: decode's frames and None."""
+        return self.decode(content, mask, z, intensity, style), None
+
     def decode_window(self, content: torch.Tensor, z: torch.Tensor, intensity: torch.Tensor,
                       style: torch.Tensor) -> torch.Tensor:
         """Frames for a window of content rows (1, T, d) -> (1, T, 33); the rows within
@@ -441,18 +447,15 @@ class EmotionGuidedTransformer(Audio2BSModel):
         inten = intensity.to(z.dtype)[:, None]
         return content + self.z_in(torch.cat([z, inten], -1))[:, None]  # (B, T, d)
 
-    def gate_logits(self, h):
-        """(B, T) the closure gate's logit of P(lips closed on /p b m/ now) from the decoder's
-        last hidden state (decode_hidden); only for a model built with closure_gate."""
-        return self.gate(self.norm(h))[..., 0]
-
     def decode_gated(self, content, mask, z, intensity, style):
-        """(frames, gate logits or None): decode, plus what the training loss needs to teach
-        the gate where the lips close."""
-        h = self.decode_hidden(content, mask, z, intensity, style)
-        return self._output(h), (None if self.gate is None else self.gate_logits(h))
+        return self._heads(self.decode_hidden(content, mask, z, intensity, style))
 
     def _output(self, h):
+        return self._heads(h)[0]
+
+    def _heads(self, h):
+        """(frames (B, T, 33), the closure gate's logits (B, T) or None) from the last hidden
+        state: one norm for both heads."""
         hn = self.norm(h)
         y = torch.sigmoid(self.head(hn))  # (B, T, 33)
         m = self.cfg.output_margin
@@ -460,9 +463,10 @@ class EmotionGuidedTransformer(Audio2BSModel):
             y = (1.0 + 2.0 * m) * y - m
             y = y if self.training else y.clamp(0.0, 1.0)
         if self.gate is None:
-            return y
-        g = torch.sigmoid(self.gate(hn))  # (B, T, 1): P(lips closed on /p b m/ now)
-        return y + self.gate_mask * g * (self.gate_value - y)
+            return y, None
+        logit = self.gate(hn)[..., 0]  # (B, T): P(lips closed on /p b m/ now)
+        g = torch.sigmoid(logit)[..., None]
+        return y + self.gate_mask * g * (self.gate_value - y), logit
 
 
 DEFAULT_ARCHITECTURE = EmotionGuidedTransformer.architecture
@@ -668,9 +672,8 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
     use_landmarks = weights.landmark > 0
     if use_landmarks and basis is None:  # callers in a loop pass it once (train.py)
         basis = landmark_basis(device)
-    gated = weights.gate > 0 and getattr(net, "gate", None) is not None
-    own, own_gate = net.decode_gated(c, mask, z, inten, style) if gated else (
-        net.decode(c, mask, z, inten, style), None)
+    own, own_gate = net.decode_gated(c, mask, z, inten, style)
+    gated = weights.gate > 0 and own_gate is not None
     gate = _masked_gate(own_gate, t["own"], mask) if gated else None
     out["self"] = _masked_mse(own, t["own"], mask)
     vel = _velocity(own, t["own"], mask)
@@ -679,8 +682,7 @@ def reconstruction_losses(net: Audio2BSModel, batch: dict, weights: LossWeights,
         # swap the emotion source within each pair: sequence 2k gets z of 2k+1 and vice versa
         n = feat.shape[0]
         swap = torch.arange(n, device=feat.device).view(-1, 2).flip(1).reshape(-1)
-        args = (c, mask, z[swap], inten[swap], style[swap])
-        cross, cross_gate = net.decode_gated(*args) if gated else (net.decode(*args), None)
+        cross, cross_gate = net.decode_gated(c, mask, z[swap], inten[swap], style[swap])
         if gated:
             gate = 0.5 * (gate + _masked_gate(cross_gate, t["other"], mask))
         out["cross"] = _masked_mse(cross, t["other"], mask)

@@ -127,5 +127,7 @@ def test_a_gate_trained_with_the_network_learns_where_the_lips_close():
 def test_a_fresh_gate_starts_nearly_shut():
     net = build_model(ModelConfig(closure_gate=True, **TINY)).eval()
     with torch.no_grad():
-        g = torch.sigmoid(net.gate_logits(torch.randn(2, 5, 32)))
+        _, logits = net.decode_gated(torch.randn(2, 5, 32), None, torch.randn(2, 16),
+                                     torch.ones(2), torch.zeros(2, dtype=torch.long))
+    g = torch.sigmoid(logits)
     assert torch.all(g < 0.06)  # ~ the share of closed frames, not half a closure everywhere
