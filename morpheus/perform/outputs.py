@@ -35,7 +35,9 @@ def _nearest(stamps: np.ndarray, t: int) -> int:
 
 def detected_track(s: Session, t0_ns: int, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """(T, 468, 2) detected landmarks (px, NaN without a face) nearest each frame's due time, and
-    the (468, 2) rest face: the mean over the second before the utterance started."""
+    the (468, 2) rest face: the median over the second before the utterance started (the median,
+    because the head blinks while nothing plays, and a blink in that second moved a mean rest's
+    lids by ~1 px: a fresh-clone CI run read angry performed twice 0.87 px apart)."""
     lms = [x.msg for x in s.landmarks]
     if not lms:
         raise ValueError("no landmarks were recorded: vision did not run or saw nothing")
@@ -48,7 +50,8 @@ def detected_track(s: Session, t0_ns: int, n_frames: int) -> tuple[np.ndarray, n
     rest = [m.xy_px for m, st in zip(lms, stamps) if m.face_present and t0_ns - 1e9 <= st < t0_ns]
     if not rest:
         rest = [m.xy_px for m in lms if m.face_present][:10]
-    return track, np.mean(rest, axis=0) if rest else np.full((468, 2), np.nan, np.float32)
+    return track, (np.median(rest, axis=0).astype(np.float32) if rest
+                   else np.full((468, 2), np.nan, np.float32))
 
 
 def achieved_errors(coeffs: np.ndarray, track_px: np.ndarray, rest_px: np.ndarray,

@@ -132,8 +132,10 @@ def test_emotions_move_the_upper_face_differently_on_the_robot(performances):
         n = int(run.speech.duration_s * 30)
         track, rest = detected_track(session, run.t0_ns, n)
         disp = track[:, UPPER] - rest[UPPER]  # (T, U, 2) px
-        # the median over time: an idle blink (a few frames) is not the expression; with the
-        # mean, one blink made angry-twice differ by 1.06 px on a fresh clone (0.23-0.32 without)
+        # the median over time: a blink is not the expression. The rest is a median too
+        # (detected_track): with mean rests, a blink in the idle second before an utterance made
+        # angry-twice differ by 1.06 and 0.87 px on two fresh-clone CI runs (0.1-0.3 px without
+        # one; the twin's blinks last 7-9 frames of that second's 30)
         signatures[emotion] = np.nanmedian(disp, axis=0).ravel()
         assert np.isfinite(signatures[emotion]).all(), f"no face detected during {emotion}"
     def distance(a, b):
