@@ -30,7 +30,12 @@ from services.audio2bs import features, jit_cache
 from services.audio2bs.augment import AugmentConfig, augment
 from services.audio2bs.corpus_real import REAL_VOICE, real_training_part
 from services.audio2bs.espeak import Phoneme, Prosody, WordTiming, synthesize
-from services.audio2bs.groundtruth import FaceStyle, definition_hash, ground_truth
+from services.audio2bs.groundtruth import (
+    FaceStyle,
+    definition_hash,
+    ground_truth,
+    template_table,
+)
 from services.audio2bs.prosody import prosody_features
 from shared.emotions import EMOTION_INDEX, EMOTIONS
 from shared.speech import FPS, SAMPLE_RATE
@@ -114,6 +119,10 @@ class CorpusConfig:
     augment: float = 0.7  # probability that a training utterance is domain-randomised at all
     augmentation: AugmentConfig = field(default_factory=AugmentConfig)  # what that does
     emotional_timing: bool = True  # word-by-word timing per emotion (False: the first corpus's)
+    # The emotions' expression templates in the ground truth (groundtruth.TEMPLATE_TABLES):
+    # "shipped" (what the shipped models learned) or "facs" (the FACS prototypes, an experiment:
+    # docs/expressions.md). Recorded in corpus.json, so a corpus is rebuilt with its own table.
+    templates: str = "shipped"
     # the real recordings' TRAIN split (corpus_real.py; fetched once with
     # `python -m services.audio2bs.realspeech`); the corpus is built without them, with a
     # warning, where they are not fetched
@@ -135,6 +144,7 @@ class CorpusConfig:
         bad = [e for e in self.emotions if e not in EMOTION_INDEX]
         if bad:
             raise ValueError(f"unknown emotions {bad}; choose from {EMOTIONS}")
+        template_table(self.templates)  # an unknown table name fails here, saying the known
         lo, hi = self.intensity_range
         if not 0 <= lo <= hi <= 1:
             raise ValueError(f"intensity_range {self.intensity_range} must satisfy 0<=lo<=hi<=1")
@@ -157,6 +167,7 @@ class Item:
     seed: int
     augment: bool
     timing: bool = True  # word-by-word emotional timing (False: one rate for the utterance)
+    templates: str = "shipped"  # the ground truth's expression table (CorpusConfig.templates)
 
 
 def speaker_prosody(voice_index: int) -> tuple[float, float, float]:
@@ -365,7 +376,7 @@ def render(item: Item, keep_pcm: bool = False,
         pcm = augment(pcm, rng, augmentation or AugmentConfig())
     k = features.num_frames(len(pcm))
     bs = ground_truth(speech.phonemes, k, item.emotion, item.intensity,
-                      FaceStyle.from_seed(item.voice_index))
+                      FaceStyle.from_seed(item.voice_index), templates=item.templates)
     out = {"mel": features.logmel(pcm).astype(np.float16), "bs": bs.astype(np.float16),
            "phonemes": [(p.name, p.start_s, p.end_s) for p in speech.phonemes],
            "prosody": prosody_features(pcm)}  # what the emotion recogniser learns from
@@ -391,7 +402,7 @@ def plan(cfg: CorpusConfig) -> dict[str, list[Item]]:
                     aug = split == "train" and rng.random() < cfg.augment
                     splits[split].append(Item(text, si, voice, vi0 + vj, emo, round(inten, 3),
                                               group, int(rng.integers(1 << 31)), aug,
-                                              cfg.emotional_timing))
+                                              cfg.emotional_timing, cfg.templates))
                 group += 1
     return splits
 
@@ -477,7 +488,7 @@ def build_corpus(out_dir: Path, cfg: CorpusConfig = CorpusConfig(),
         paths[split] = path
     meta = {"config": asdict(cfg), "voices": list(cfg.train_voices) + list(cfg.test_voices),
             "emotions": list(cfg.emotions), "fps": FPS, "sample_rate": SAMPLE_RATE,
-            "ground_truth": definition_hash()}
+            "ground_truth": definition_hash(cfg.templates)}
     (out_dir / "corpus.json").write_text(json.dumps(meta, indent=1))
     return paths
 
@@ -552,23 +563,38 @@ def load_split(path: Path) -> Split:
                  extra={k: d[k] for k in PER_UTTERANCE_EXTRA if k in d})
 
 
-def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True) -> dict[str, Path]:
-    """The corpus's split files in `folder`, built there first when missing (or `rebuild`)."""
+def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True,
+                  templates: str | None = None) -> dict[str, Path]:
+    """The corpus's split files in `folder`, built there first when missing (or `rebuild`), with
+    the `templates` table (None: the one the corpus in `folder` records, else "shipped"); a
+    corpus made with other tables is rebuilt."""
+    folder = Path(folder)
     paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
+    name = templates or recorded_templates(folder)
     if not rebuild and all(p.exists() for p in paths.values()):
-        stale = stale_ground_truth(folder)
+        stale = stale_ground_truth(folder, name)
         if stale is None:
             return paths
-        log.warning("corpus %s: its ground truth was made with other tables (%s, now %s): "
-                    "rebuilding it", folder, stale, definition_hash())
-    return build_corpus(folder, CorpusConfig(), progress=progress)
+        log.warning("corpus %s: its ground truth was made with other tables (%s, now %s, "
+                    "templates %r): rebuilding it", folder, stale, definition_hash(name), name)
+    return build_corpus(folder, CorpusConfig(templates=name), progress=progress)
 
 
-def stale_ground_truth(folder: Path) -> str | None:
+def recorded_templates(folder: Path) -> str:
+    """The template table the corpus in `folder` was built with ("shipped" when it says none)."""
+    meta_path = Path(folder) / "corpus.json"
+    if not meta_path.exists():
+        return "shipped"
+    return json.loads(meta_path.read_text()).get("config", {}).get("templates", "shipped")
+
+
+def stale_ground_truth(folder: Path, templates: str | None = None) -> str | None:
     """The ground-truth fingerprint `folder`'s corpus was built with when it is not the current
-    one ("unknown" for corpora from before the fingerprint), else None."""
+    one of `templates` (None: its own table) ("unknown" for corpora from before the
+    fingerprint), else None."""
     meta_path = Path(folder) / "corpus.json"
     if not meta_path.exists():
         return None  # split files without metadata (made by hand, e.g. in tests): taken as they are
     built_with = json.loads(meta_path.read_text()).get("ground_truth", "unknown")
-    return None if built_with == definition_hash() else built_with
+    want = definition_hash(templates or recorded_templates(folder))
+    return None if built_with == want else built_with

@@ -189,7 +189,16 @@ ACCENTS: dict[str, dict[str, float]] = {
 ARTICULATION = {"neutral": 1.0, "happy": 1.1, "angry": 1.2, "sad": 0.75, "fear": 0.9,
                 "disgust": 0.85, "surprise": 1.15}
 assert set(TEMPLATES) == set(FACS_TEMPLATES) == set(EMOTIONS) == set(ACCENTS) == set(ARTICULATION)
-_TEMPLATE_V = {e: _vector(t) for e, t in TEMPLATES.items()}
+# The template tables a corpus can be built with, by the name it records (CorpusConfig.templates):
+# "shipped" is what the shipped models learned; "facs" the proposal above, for experiments.
+TEMPLATE_TABLES: dict[str, dict[str, dict[str, float]]] = {"shipped": TEMPLATES,
+                                                             "facs": FACS_TEMPLATES}
+
+
+def template_table(name: str) -> dict[str, dict[str, float]]:
+    if name not in TEMPLATE_TABLES:
+        raise ValueError(f"templates {name!r}: use one of {sorted(TEMPLATE_TABLES)}")
+    return TEMPLATE_TABLES[name]
 
 
 def template_vector(emotion: str, templates: dict[str, dict[str, float]] | None = None
@@ -207,10 +216,12 @@ def viseme_vector(viseme: str) -> np.ndarray:
     return _VISEME_V[viseme].copy()
 
 
-def definition_hash() -> str:
-    """A fingerprint of the tables the ground truth is made from: a corpus built with other
-    tables is stale (corpus.ensure_corpus rebuilds it rather than train on the old truth)."""
-    tables = [VISEMES, DOMINANCE, _LOW_DOMINANCE, TEMPLATES, ACCENTS, ARTICULATION]
+def definition_hash(templates: str = "shipped") -> str:
+    """A fingerprint of the tables the ground truth is made from (with the `templates` table): a
+    corpus built with other tables is stale (corpus.ensure_corpus rebuilds it rather than train
+    on the old truth)."""
+    tables = [VISEMES, DOMINANCE, _LOW_DOMINANCE, template_table(templates), ACCENTS,
+              ARTICULATION]
     return hashlib.sha256(json.dumps(tables, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -325,8 +336,10 @@ def blink_curve(phonemes: tuple[Phoneme, ...], n_frames: int, fps: float = FPS,
 
 
 def ground_truth(phonemes: tuple[Phoneme, ...], n_frames: int, emotion: str, intensity: float,
-                 style: FaceStyle = FaceStyle(), fps: float = FPS) -> np.ndarray:
-    """(n_frames, 33) blendshapes in [0, 1] for one rendered utterance."""
+                 style: FaceStyle = FaceStyle(), fps: float = FPS,
+                 templates: str = "shipped") -> np.ndarray:
+    """(n_frames, 33) blendshapes in [0, 1] for one rendered utterance, its expression from the
+    `templates` table (TEMPLATE_TABLES)."""
     if emotion not in TEMPLATES:
         raise ValueError(f"unknown emotion {emotion!r}; one of {EMOTIONS}")
     if not 0.0 <= intensity <= 1.0:
@@ -334,7 +347,8 @@ def ground_truth(phonemes: tuple[Phoneme, ...], n_frames: int, emotion: str, int
     art = style.articulation * (1 + intensity * (ARTICULATION[emotion] - 1))
     mouth = mouth_trajectory(phonemes, n_frames, fps) * art
     env = expression_envelope(phonemes, n_frames, fps)[:, None]
-    expr = env * (intensity * style.expressivity) * _TEMPLATE_V[emotion][None, :]
+    template = _vector(template_table(templates)[emotion])
+    expr = env * (intensity * style.expressivity) * template[None, :]
     acc = accent_curve(phonemes, n_frames, fps)[:, None] * env * style.accent \
         * (0.5 + 0.5 * intensity) * _ACCENT_V[emotion][None, :]
     out = _sides(mouth + expr + acc, style.asymmetry)

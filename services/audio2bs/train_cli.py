@@ -56,6 +56,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="the closure gate's cross-entropy weight (model.LossWeights.gate; "
                         "default: the config's 0.5 with the gate on); 0 trains without a gate; "
                         "with --init, a checkpoint without a gate starts with a closed one")
+    p.add_argument("--templates", choices=("shipped", "facs"), default=None,
+                   help="the ground truth's emotion templates when the corpus is (re)built "
+                        "(groundtruth.TEMPLATE_TABLES; default: the corpus's own, else shipped); "
+                        "a corpus made with another table is rebuilt")
     p.add_argument("--rebuild-corpus", action="store_true")
     p.add_argument("--no-progress", action="store_true")
 
@@ -65,7 +69,8 @@ def run_train(args: argparse.Namespace) -> int:
     from services.audio2bs.model import default_model_config
     from services.audio2bs.train import TrainConfig, train
 
-    paths = ensure_corpus(args.corpus, args.rebuild_corpus, not args.no_progress)
+    paths = ensure_corpus(args.corpus, args.rebuild_corpus, not args.no_progress,
+                          templates=args.templates)
     if args.corpus_only:
         print(json.dumps({k: str(v) for k, v in paths.items()}))
         return 0

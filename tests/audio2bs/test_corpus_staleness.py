@@ -39,3 +39,35 @@ def test_the_fingerprint_changes_with_a_template(monkeypatch):
     before = definition_hash()
     monkeypatch.setitem(groundtruth.TEMPLATES, "happy", {"mouthSmileLeft": 0.1})
     assert definition_hash() != before
+
+
+def test_a_facs_corpus_is_kept_as_facs_and_rebuilt_when_the_shipped_templates_are_asked(
+        tmp_path, monkeypatch):
+    built = []
+    monkeypatch.setattr(corpus, "build_corpus", lambda folder, cfg, progress: built.append(
+        cfg.templates) or {"train": folder / "train.npz", "test": folder / "test.npz"})
+    _corpus(tmp_path, ground_truth=definition_hash("facs"), config={"templates": "facs"})
+    corpus.ensure_corpus(tmp_path)  # its own table: current, kept (an eval reads it as built)
+    corpus.ensure_corpus(tmp_path, templates="facs")
+    assert built == []
+    corpus.ensure_corpus(tmp_path, templates="shipped")
+    assert built == ["shipped"]
+    assert definition_hash("facs") != definition_hash("shipped")
+
+
+def test_the_facs_table_changes_the_expression_and_not_the_speech():
+    import numpy as np
+
+    from services.audio2bs.espeak import Phoneme
+    from services.audio2bs.groundtruth import ground_truth
+    from shared.blendshapes import INDEX
+
+    phonemes = (Phoneme("_", 0.0, 0.2), Phoneme("b", 0.2, 0.28), Phoneme("a:", 0.28, 0.6),
+                Phoneme("_", 0.6, 1.0))
+    shipped = ground_truth(phonemes, 30, "angry", 1.0)
+    facs = ground_truth(phonemes, 30, "angry", 1.0, templates="facs")
+    press = INDEX["mouthPressLeft"]
+    assert facs[15, press] > shipped[15, press] + 0.3  # AU23/24: the FACS angry presses the lips
+    assert np.array_equal(facs[:, INDEX["jawOpen"]], shipped[:, INDEX["jawOpen"]])
+    assert np.array_equal(ground_truth(phonemes, 30, "neutral", 1.0, templates="facs"),
+                          ground_truth(phonemes, 30, "neutral", 1.0))
