@@ -133,7 +133,11 @@ class CorpusConfig:
     # Utterances per worker process. libespeak-ng's output depends on what the process
     # synthesized before (the waveform shifts by a few samples, phoneme times by up to 1 ms; not
     # reset by espeak_Terminate/Initialize), so each chunk gets a fresh process: a build is then
-    # bit-identical to any other with the same config, whatever `workers` is.
+    # bit-identical to any other with the same config, whatever `workers` is, except for voice
+    # variants that vary between processes: the held-out `en-gb-x-rp+f3` (found 23 Dec: two
+    # builds agreed on none of its 84 clips; one sentence in fresh processes gave 2-3 different
+    # waveforms of one length; not libc's rand(), whose seeding changed nothing, nor address
+    # randomisation, with which off it still varied).
     chunk: int = 64
 
     def __post_init__(self):
