@@ -39,7 +39,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-after", type=int, default=None, metavar="STEP",
                    help="time-boxed run: stop at this step of the schedule and ship that model")
     p.add_argument("--out", type=Path, default=None,
-                   help="where the final checkpoint goes (default: models/audio2bs/)")
+                   help="where the final checkpoint goes: a file (one ablation) or a folder "
+                        "(each ablation's file, named as shipped; default: models/audio2bs/)")
     p.add_argument("--corpus-only", action="store_true", help="build the corpus and stop")
     p.add_argument("--recogniser-only", action="store_true",
                    help="refit the prosody emotion recogniser from the corpus into the existing "
@@ -64,6 +65,21 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
+def checkpoint_destinations(out: Path | None, ablations: tuple[str, ...]) -> dict[str, Path]:
+    """Where each ablation's final checkpoint goes: the shipped files without `out`; with an
+    `out` that is a folder (existing, or written with a trailing slash), the shipped file names
+    in it; a file `out` for one ablation only. Decided before training, so a run does not end
+    in an error (or write over the shipped models) after its hours of work."""
+    if out is None:
+        return {ab: CHECKPOINTS[ab] for ab in ablations}
+    if Path(out).is_dir() or str(out).endswith("/"):
+        return {ab: Path(out) / CHECKPOINTS[ab].name for ab in ablations}
+    if len(ablations) > 1:
+        raise SystemExit(f"morpheus train audio2bs: --out {out} is one file for "
+                         f"{len(ablations)} models; give a folder (--out {out}/) instead")
+    return {ablations[0]: Path(out)}
+
+
 def run_train(args: argparse.Namespace) -> int:
     from services.audio2bs.corpus import ensure_corpus, load_split
     from services.audio2bs.model import default_model_config
@@ -74,17 +90,17 @@ def run_train(args: argparse.Namespace) -> int:
     if args.corpus_only:
         print(json.dumps({k: str(v) for k, v in paths.items()}))
         return 0
-    tr, te = load_split(paths["train"]), load_split(paths["test"])
     ablations = ("none", "no_dtw", "one_encoder") if args.ablation == "all" else (args.ablation,)
+    dest = checkpoint_destinations(args.out, ablations)
+    tr, te = load_split(paths["train"]), load_split(paths["test"])
     if args.recogniser_only:
-        return refit_recognisers(tr, [args.out if (args.out and len(ablations) == 1)
-                                      else CHECKPOINTS[ab] for ab in ablations], args.seed)
+        return refit_recognisers(tr, [dest[ab] for ab in ablations], args.seed)
     results = {}
     for ab in ablations:
         kw = {"ablation": ab, "seed": args.seed, "threads": args.threads}
         if args.steps:
             kw["steps"] = args.steps
-        out = args.out if (args.out and len(ablations) == 1) else CHECKPOINTS[ab]
+        out = dest[ab]
         init = None
         if args.init:
             init = _fine_tune_start(CHECKPOINTS[ab] if args.init == "shipped" else
