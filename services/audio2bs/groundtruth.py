@@ -148,7 +148,9 @@ TEMPLATES: dict[str, dict[str, float]] = {
 # facs --rig-gain 1.5`); angry reads neutral or disgust at every amplitude tried. A model trained on
 # them (with that rig) closed the lips on 16 % of /p b m/ against 30 % and lost most of the DTW
 # gain; without angry's strong press and the jaw drop, 22 %, DTW 3.4 % below no-DTW and the real
-# recordings' fit down too (models/audio2bs/README.md), so the corpus still uses TEMPLATES above.
+# recordings' fit down too (models/audio2bs/README.md), so the corpus still uses TEMPLATES above
+# by default; with the closure gate the cost is 11 % of the closures (docs/expressions.md).
+# `CorpusConfig(templates="facs")` (`morpheus train audio2bs --templates facs`) builds on them.
 FACS_TEMPLATES: dict[str, dict[str, float]] = {
     "neutral": {},
     # AU6 + AU12
