@@ -98,7 +98,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from morpheus.perform.outputs import write_outputs
+    from morpheus.perform.outputs import keep_earlier_performance, write_outputs
     from morpheus.perform.pipeline import Performer
     from morpheus.perform.session import load_session
     from shared.robot_spec import load_spec
@@ -106,6 +106,9 @@ def run(args) -> int:
     spec = load_spec(args.robot)
     out = Path(args.out)
     speech = speech_for(args)
+    earlier = keep_earlier_performance(out)
+    if earlier is not None:
+        print(f"the performance already in {out}/ was moved to {earlier}/", flush=True)
     print(f"speech: {speech.duration_s:.2f} s, emotion {args.emotion}", flush=True)
     echo = (lambda line: None) if args.quiet else (lambda line: tqdm.write(line))
     t_start = time.monotonic()

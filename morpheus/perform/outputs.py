@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import time
 import wave
 from pathlib import Path
 
@@ -13,6 +14,30 @@ from morpheus.perform.session import Session, blendshape_matrix
 from shared.face_regions import REPORT_REGIONS, region_errors_mm
 from shared.robot_spec import RobotSpec
 from shared.speech import FPS
+
+# What one performance leaves in its folder (the recorder's session.mcap, then write_outputs').
+PERFORMANCE_FILES = ("session.mcap", "speech.wav", "motors.csv", "performance.mp4", "report.json",
+                     "summary.txt")
+
+
+def keep_earlier_performance(out: Path) -> Path | None:
+    """Move a performance already in `out` into out/earlier/<when it was recorded, UTC>/ and
+    return where; None when there is none. The recorder never writes over a recording, so a
+    second `make demo` into the same folder failed; this keeps the first and lets the second run.
+    Only the performance's own files move (`out` may hold other things)."""
+    out = Path(out)
+    mcap = out / "session.mcap"
+    if not mcap.exists():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(mcap.stat().st_mtime))
+    dest, n = out / "earlier" / stamp, 1
+    while dest.exists():  # two performances within one second
+        dest, n = out / "earlier" / f"{stamp}-{n}", n + 1
+    dest.mkdir(parents=True)
+    for name in PERFORMANCE_FILES:
+        if (out / name).exists():
+            (out / name).rename(dest / name)
+    return dest
 
 
 def write_wav(path: Path, pcm: np.ndarray, sample_rate: int) -> Path:
