@@ -98,7 +98,11 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from morpheus.perform.outputs import keep_earlier_performance, write_outputs
+    from morpheus.perform.outputs import (
+        PERFORMANCE_FILES,
+        keep_earlier_performance,
+        write_outputs,
+    )
     from morpheus.perform.pipeline import Performer
     from morpheus.perform.session import load_session
     from shared.robot_spec import load_spec
@@ -137,8 +141,7 @@ def run(args) -> int:
                            speech.sample_rate, args.emotion, mm_per_px_from_models(spec),
                            video=not args.no_video, head=result.head)
     print((out / "summary.txt").read_text(), end="")
-    files = ["performance.mp4"] * (not args.no_video) + ["session.mcap", "motors.csv",
-                                                         "report.json", "summary.txt"]
+    files = [name for name in PERFORMANCE_FILES if (out / name).exists()]
     print(f"wrote {out}/: {', '.join(files)} ({time.monotonic() - t_start:.0f} s in all)")
     if not report["head_ok"]:
         # Loud: a still face is a failed performance, whatever the stages upstream sent.

@@ -349,7 +349,7 @@ def ground_truth(phonemes: tuple[Phoneme, ...], n_frames: int, emotion: str, int
     art = style.articulation * (1 + intensity * (ARTICULATION[emotion] - 1))
     mouth = mouth_trajectory(phonemes, n_frames, fps) * art
     env = expression_envelope(phonemes, n_frames, fps)[:, None]
-    template = _vector(template_table(templates)[emotion])
+    template = template_vector(emotion, template_table(templates))
     expr = env * (intensity * style.expressivity) * template[None, :]
     acc = accent_curve(phonemes, n_frames, fps)[:, None] * env * style.accent \
         * (0.5 + 0.5 * intensity) * _ACCENT_V[emotion][None, :]
