@@ -123,6 +123,16 @@ class CorpusConfig:
     # "shipped" (what the shipped models learned) or "facs" (the FACS prototypes, an experiment:
     # docs/expressions.md). Recorded in corpus.json, so a corpus is rebuilt with its own table.
     templates: str = "shipped"
+    # Silence before and after each TRAINING rendering, drawn per clip, uniform in ms (the same
+    # range for every emotion, so the edges carry no emotion cue). espeak-ng starts speaking
+    # ~60 ms into a clip and stops at its end, where people start and stop when they do: with
+    # the edges, two renderings of a pair start at different times, which DTW aligns and a
+    # uniform stretch cannot (held-out LVE, 2000 steps, seed 0, no-DTW over DTW: 3.7 % without
+    # the edges, 14.5 % with them). The held-out split keeps its clips as they were, so its
+    # figures stay comparable with earlier models'. They did not lower the model's jawOpen in
+    # real silences (0.080, from 0.078): that is the hedge of a model with 61 ms of look-ahead
+    # against speech starting (models/audio2bs/README.md).
+    edge_silence_ms: tuple[int, int] = (100, 800)
     # the real recordings' TRAIN split (corpus_real.py; fetched once with
     # `python -m services.audio2bs.realspeech`); the corpus is built without them, with a
     # warning, where they are not fetched
@@ -154,6 +164,10 @@ class CorpusConfig:
             raise ValueError(f"intensity_range {self.intensity_range} must satisfy 0<=lo<=hi<=1")
         if not 0 <= self.augment <= 1:
             raise ValueError(f"augment {self.augment} is a probability: in [0, 1]")
+        lo_ms, hi_ms = self.edge_silence_ms
+        if not 0 <= lo_ms <= hi_ms <= 5000:
+            raise ValueError(f"edge_silence_ms {self.edge_silence_ms} must satisfy "
+                             f"0 <= low <= high <= 5000")
         if self.workers < 0 or self.chunk < 1:
             raise ValueError(f"workers {self.workers} must be >= 0 and chunk {self.chunk} >= 1")
 
@@ -172,6 +186,7 @@ class Item:
     augment: bool
     timing: bool = True  # word-by-word emotional timing (False: one rate for the utterance)
     templates: str = "shipped"  # the ground truth's expression table (CorpusConfig.templates)
+    edge_silence_ms: tuple[int, int] = (0, 0)  # silence drawn for each end (CorpusConfig)
 
 
 def speaker_prosody(voice_index: int) -> tuple[float, float, float]:
@@ -364,6 +379,18 @@ def uniform_stretch_residual_ms(a, b) -> float:
     return float(1000 * np.mean(np.abs(tb - (k * ta + c))))
 
 
+def with_edge_silence(pcm: np.ndarray, phonemes, range_ms: tuple[int, int],
+                      rng: np.random.Generator) -> tuple[np.ndarray, tuple[Phoneme, ...]]:
+    """`pcm` (16 kHz) with digital silence of a drawn length before and after it, and the
+    phonemes moved by the silence before (augmentation, applied after, puts its noise and
+    reverberation over the silence as a room would)."""
+    lead, trail = (int(round(rng.uniform(*range_ms) * SAMPLE_RATE / 1000)) for _ in range(2))
+    shift = lead / SAMPLE_RATE
+    moved = tuple(Phoneme(p.name, p.start_s + shift, p.end_s + shift) for p in phonemes)
+    return np.concatenate([np.zeros(lead, np.float32), np.asarray(pcm, np.float32),
+                           np.zeros(trail, np.float32)]), moved
+
+
 def render(item: Item, keep_pcm: bool = False,
            augmentation: AugmentConfig | None = None) -> dict:
     """Synthesize one item -> features, ground truth and labels (`augmentation`: the
@@ -376,13 +403,17 @@ def render(item: Item, keep_pcm: bool = False,
                              np.random.default_rng([item.seed, 1]))
     speech = synthesize(item.text, prosody, words)
     pcm = features.resample(speech.pcm, speech.sample_rate)
+    phonemes = speech.phonemes
+    if item.edge_silence_ms[1] > 0:  # its own stream too: the other draws stay as they were
+        pcm, phonemes = with_edge_silence(pcm, phonemes, item.edge_silence_ms,
+                                          np.random.default_rng([item.seed, 2]))
     if item.augment:
         pcm = augment(pcm, rng, augmentation or AugmentConfig())
     k = features.num_frames(len(pcm))
-    bs = ground_truth(speech.phonemes, k, item.emotion, item.intensity,
+    bs = ground_truth(phonemes, k, item.emotion, item.intensity,
                       FaceStyle.from_seed(item.voice_index), templates=item.templates)
     out = {"mel": features.logmel(pcm).astype(np.float16), "bs": bs.astype(np.float16),
-           "phonemes": [(p.name, p.start_s, p.end_s) for p in speech.phonemes],
+           "phonemes": [(p.name, p.start_s, p.end_s) for p in phonemes],
            "prosody": prosody_features(pcm)}  # what the emotion recogniser learns from
     if keep_pcm:
         out["pcm"] = np.round(np.clip(pcm, -1, 1) * 32767).astype(np.int16)
@@ -406,7 +437,9 @@ def plan(cfg: CorpusConfig) -> dict[str, list[Item]]:
                     aug = split == "train" and rng.random() < cfg.augment
                     splits[split].append(Item(text, si, voice, vi0 + vj, emo, round(inten, 3),
                                               group, int(rng.integers(1 << 31)), aug,
-                                              cfg.emotional_timing, cfg.templates))
+                                              cfg.emotional_timing, cfg.templates,
+                                              cfg.edge_silence_ms if split == "train"
+                                              else (0, 0)))
                 group += 1
     return splits
 
@@ -568,20 +601,38 @@ def load_split(path: Path) -> Split:
 
 
 def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True,
-                  templates: str | None = None) -> dict[str, Path]:
+                  templates: str | None = None, training: bool = True) -> dict[str, Path]:
     """The corpus's split files in `folder`, built there first when missing (or `rebuild`), with
     the `templates` table (None: the one the corpus in `folder` records, else "shipped"); a
-    corpus made with other tables is rebuilt."""
+    corpus made with other tables is rebuilt, and, when it is for `training`, one whose
+    training clips were rendered with other edge silence (an evaluation reads only the
+    held-out split, which has none)."""
     folder = Path(folder)
     paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
     name = templates or recorded_templates(folder)
+    cfg = CorpusConfig(templates=name)
     if not rebuild and all(p.exists() for p in paths.values()):
         stale = stale_ground_truth(folder, name)
-        if stale is None:
+        edges = recorded_edge_silence(folder)
+        if stale is None and (not training or edges in (None, cfg.edge_silence_ms)):
             return paths
-        log.warning("corpus %s: its ground truth was made with other tables (%s, now %s, "
-                    "templates %r): rebuilding it", folder, stale, definition_hash(name), name)
-    return build_corpus(folder, CorpusConfig(templates=name), progress=progress)
+        if stale is not None:
+            log.warning("corpus %s: its ground truth was made with other tables (%s, now %s, "
+                        "templates %r): rebuilding it", folder, stale, definition_hash(name), name)
+        else:
+            log.warning("corpus %s: its training clips have edge silence %s ms, now %s ms: "
+                        "rebuilding it", folder, edges, cfg.edge_silence_ms)
+    return build_corpus(folder, cfg, progress=progress)
+
+
+def recorded_edge_silence(folder: Path) -> tuple[int, int] | None:
+    """The edge silence (ms) the corpus in `folder` was rendered with: (0, 0) for corpora from
+    before the setting, None for split files without corpus.json (taken as they are)."""
+    meta_path = Path(folder) / "corpus.json"
+    if not meta_path.exists():
+        return None
+    lo, hi = json.loads(meta_path.read_text()).get("config", {}).get("edge_silence_ms", (0, 0))
+    return int(lo), int(hi)
 
 
 def recorded_templates(folder: Path) -> str:

@@ -357,7 +357,7 @@ def evaluate_all(corpus_dir: Path, checkpoint: Path, no_dtw: Path | None,
     from services.audio2bs.corpus import ensure_corpus, load_split
     from services.audio2bs.runtime import Audio2BS
 
-    paths = ensure_corpus(Path(corpus_dir))
+    paths = ensure_corpus(Path(corpus_dir), training=False)
     test = load_split(paths["test"])
     idx = list(range(len(test)))[: limit or None]
     phonemes = split_phonemes(paths["test"])

@@ -5,6 +5,8 @@ import json
 from services.audio2bs import corpus
 from services.audio2bs.groundtruth import definition_hash
 
+EDGES = {"edge_silence_ms": list(corpus.CorpusConfig().edge_silence_ms)}
+
 
 def _corpus(folder, **meta):
     for split in ("train", "test"):
@@ -13,7 +15,7 @@ def _corpus(folder, **meta):
 
 
 def test_a_corpus_built_with_the_current_tables_is_kept(tmp_path, monkeypatch):
-    _corpus(tmp_path, ground_truth=definition_hash())
+    _corpus(tmp_path, ground_truth=definition_hash(), config=EDGES)
     monkeypatch.setattr(corpus, "build_corpus", lambda *a, **k: (_ for _ in ()).throw(
         AssertionError("rebuilt a current corpus")))
     assert corpus.ensure_corpus(tmp_path) == {s: tmp_path / f"{s}.npz" for s in ("train", "test")}
@@ -46,7 +48,7 @@ def test_a_facs_corpus_is_kept_as_facs_and_rebuilt_when_the_shipped_templates_ar
     built = []
     monkeypatch.setattr(corpus, "build_corpus", lambda folder, cfg, progress: built.append(
         cfg.templates) or {"train": folder / "train.npz", "test": folder / "test.npz"})
-    _corpus(tmp_path, ground_truth=definition_hash("facs"), config={"templates": "facs"})
+    _corpus(tmp_path, ground_truth=definition_hash("facs"), config={"templates": "facs", **EDGES})
     corpus.ensure_corpus(tmp_path)  # its own table: current, kept (an eval reads it as built)
     corpus.ensure_corpus(tmp_path, templates="facs")
     assert built == []
@@ -71,3 +73,17 @@ def test_the_facs_table_changes_the_expression_and_not_the_speech():
     assert np.array_equal(facs[:, INDEX["jawOpen"]], shipped[:, INDEX["jawOpen"]])
     assert np.array_equal(ground_truth(phonemes, 30, "neutral", 1.0, templates="facs"),
                           ground_truth(phonemes, 30, "neutral", 1.0))
+
+
+def test_a_corpus_without_the_edge_silence_is_rebuilt_for_training_but_read_for_evaluation(
+        tmp_path, monkeypatch, caplog):
+    built = []
+    monkeypatch.setattr(corpus, "build_corpus", lambda folder, cfg, progress: built.append(
+        cfg.edge_silence_ms) or {"train": folder / "train.npz", "test": folder / "test.npz"})
+    _corpus(tmp_path, ground_truth=definition_hash(), config={"templates": "shipped"})
+    assert corpus.recorded_edge_silence(tmp_path) == (0, 0)
+    corpus.ensure_corpus(tmp_path, training=False)  # the held-out split has no edges: kept
+    assert built == []
+    corpus.ensure_corpus(tmp_path)
+    assert built == [corpus.CorpusConfig().edge_silence_ms]
+    assert "edge silence" in caplog.text

@@ -161,3 +161,32 @@ def test_only_training_utterances_are_augmented():
     share = np.mean([it.augment for it in p["train"]])
     assert 0.5 < share < 0.9  # CorpusConfig.augment = 0.7
     assert all(it.timing for it in p["train"] + p["test"])
+
+
+def test_training_clips_get_silent_edges_with_the_phonemes_moved_and_a_resting_face():
+    """A training rendering starts and ends with drawn silence; its phonemes move by the silence
+    before, and its ground truth rests there (the model learns to close the mouth in silence);
+    the held-out split keeps its clips as they were."""
+    from dataclasses import replace
+
+    from shared.blendshapes import INDEX
+
+    bare = C.Item("please close the door behind you", 0, "en+m3", 2, "neutral", 1.0, 0, 5, False)
+    edged = replace(bare, edge_silence_ms=(700, 900))
+    a, b = C.render(bare, keep_pcm=True), C.render(edged, keep_pcm=True)
+    shift = b["phonemes"][0][1] - a["phonemes"][0][1]
+    assert 0.7 - 1e-3 <= shift <= 0.9 + 1e-3
+    assert [p[0] for p in b["phonemes"]] == [p[0] for p in a["phonemes"]]
+    # (espeak-ng moves a phoneme by up to 1 ms with what the process synthesized before)
+    assert np.allclose([p[1] - shift for p in b["phonemes"]], [p[1] for p in a["phonemes"]],
+                       atol=2e-3)
+    lead = int(round(shift * 16000))
+    assert not np.any(b["pcm"][:lead])
+    assert 1.4 <= (len(b["pcm"]) - len(a["pcm"])) / 16000 <= 1.8
+    # the lips start closing for the first /p/ ~0.3 s ahead of it: before that, the face rests
+    quiet = int((shift - 0.35) * 30)
+    assert np.ptp(b["bs"][:quiet].astype(np.float32), axis=0).max() < 1e-3  # still
+    assert b["bs"][:quiet, INDEX["jawOpen"]].max() < 1e-3
+    p = C.plan(C.CorpusConfig(train_sentences=3, test_sentences=2))
+    assert all(it.edge_silence_ms == C.CorpusConfig().edge_silence_ms for it in p["train"])
+    assert all(it.edge_silence_ms == (0, 0) for it in p["test"])
