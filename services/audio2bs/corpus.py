@@ -130,8 +130,7 @@ class CorpusConfig:
     # uniform stretch cannot (held-out LVE, 2000 steps, seed 0, no-DTW over DTW: 3.7 % without
     # the edges, 14.5 % with them). The held-out split keeps its clips as they were, so its
     # figures stay comparable with earlier models'. They did not lower the model's jawOpen in
-    # real silences (0.080, from 0.078): that is the hedge of a model with 61 ms of look-ahead
-    # against speech starting (models/audio2bs/README.md).
+    # real silences (0.080, as before), nor on these edges themselves (models/audio2bs/README.md).
     edge_silence_ms: tuple[int, int] = (100, 800)
     # the real recordings' TRAIN split (corpus_real.py; fetched once with
     # `python -m services.audio2bs.realspeech`); the corpus is built without them, with a
