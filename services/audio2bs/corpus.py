@@ -603,24 +603,24 @@ def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True,
                   templates: str | None = None, training: bool = True) -> dict[str, Path]:
     """The corpus's split files in `folder`, built there first when missing (or `rebuild`), with
     the `templates` table (None: the one the corpus in `folder` records, else "shipped"); a
-    corpus made with other tables is rebuilt, and, when it is for `training`, one whose
-    training clips were rendered with other edge silence (an evaluation reads only the
-    held-out split, which has none)."""
+    corpus made with other tables is rebuilt, and, when it is for `training`, one rendered
+    before the training clips had edge silence (an evaluation reads only the held-out split,
+    which has none)."""
     folder = Path(folder)
     paths = {s: folder / f"{s}.npz" for s in ("train", "test")}
     name = templates or recorded_templates(folder)
     cfg = CorpusConfig(templates=name)
     if not rebuild and all(p.exists() for p in paths.values()):
         stale = stale_ground_truth(folder, name)
-        edges = recorded_edge_silence(folder)
-        if stale is None and (not training or edges in (None, cfg.edge_silence_ms)):
+        old_clips = training and predates_edge_silence(folder)
+        if stale is None and not old_clips:
             return paths
         if stale is not None:
             log.warning("corpus %s: its ground truth was made with other tables (%s, now %s, "
                         "templates %r): rebuilding it", folder, stale, definition_hash(name), name)
         else:
-            log.warning("corpus %s: its training clips have edge silence %s ms, now %s ms: "
-                        "rebuilding it", folder, edges, cfg.edge_silence_ms)
+            log.warning("corpus %s: its training clips were rendered before the edge silence "
+                        "(CorpusConfig.edge_silence_ms): rebuilding it", folder)
     return build_corpus(folder, cfg, progress=progress)
 
 
@@ -632,6 +632,15 @@ def recorded_edge_silence(folder: Path) -> tuple[int, int] | None:
         return None
     lo, hi = json.loads(meta_path.read_text()).get("config", {}).get("edge_silence_ms", (0, 0))
     return int(lo), int(hi)
+
+
+def predates_edge_silence(folder: Path) -> bool:
+    """Whether `folder`'s corpus was built before CorpusConfig.edge_silence_ms existed (training
+    rebuilds it; a corpus built with edges of its own choosing, e.g. an experiment's, is kept as
+    it was built, as its template table is)."""
+    meta_path = Path(folder) / "corpus.json"
+    return meta_path.exists() and "edge_silence_ms" not in json.loads(
+        meta_path.read_text()).get("config", {})
 
 
 def recorded_templates(folder: Path) -> str:

@@ -75,7 +75,7 @@ def test_the_facs_table_changes_the_expression_and_not_the_speech():
                           ground_truth(phonemes, 30, "neutral", 1.0))
 
 
-def test_a_corpus_without_the_edge_silence_is_rebuilt_for_training_but_read_for_evaluation(
+def test_a_corpus_from_before_the_edge_silence_is_rebuilt_for_training_not_for_evaluation(
         tmp_path, monkeypatch, caplog):
     built = []
     monkeypatch.setattr(corpus, "build_corpus", lambda folder, cfg, progress: built.append(
@@ -87,3 +87,7 @@ def test_a_corpus_without_the_edge_silence_is_rebuilt_for_training_but_read_for_
     corpus.ensure_corpus(tmp_path)
     assert built == [corpus.CorpusConfig().edge_silence_ms]
     assert "edge silence" in caplog.text
+    _corpus(tmp_path, ground_truth=definition_hash(),
+            config={"templates": "shipped", "edge_silence_ms": [300, 2000]})  # chosen: kept
+    corpus.ensure_corpus(tmp_path)
+    assert built == [corpus.CorpusConfig().edge_silence_ms]
