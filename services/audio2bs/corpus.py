@@ -624,16 +624,6 @@ def ensure_corpus(folder: Path, rebuild: bool = False, progress: bool = True,
     return build_corpus(folder, cfg, progress=progress)
 
 
-def recorded_edge_silence(folder: Path) -> tuple[int, int] | None:
-    """The edge silence (ms) the corpus in `folder` was rendered with: (0, 0) for corpora from
-    before the setting, None for split files without corpus.json (taken as they are)."""
-    meta_path = Path(folder) / "corpus.json"
-    if not meta_path.exists():
-        return None
-    lo, hi = json.loads(meta_path.read_text()).get("config", {}).get("edge_silence_ms", (0, 0))
-    return int(lo), int(hi)
-
-
 def predates_edge_silence(folder: Path) -> bool:
     """Whether `folder`'s corpus was built before CorpusConfig.edge_silence_ms existed (training
     rebuilds it; a corpus built with edges of its own choosing, e.g. an experiment's, is kept as

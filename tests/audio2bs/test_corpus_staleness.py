@@ -81,7 +81,7 @@ def test_a_corpus_from_before_the_edge_silence_is_rebuilt_for_training_not_for_e
     monkeypatch.setattr(corpus, "build_corpus", lambda folder, cfg, progress: built.append(
         cfg.edge_silence_ms) or {"train": folder / "train.npz", "test": folder / "test.npz"})
     _corpus(tmp_path, ground_truth=definition_hash(), config={"templates": "shipped"})
-    assert corpus.recorded_edge_silence(tmp_path) == (0, 0)
+    assert corpus.predates_edge_silence(tmp_path)
     corpus.ensure_corpus(tmp_path, training=False)  # the held-out split has no edges: kept
     assert built == []
     corpus.ensure_corpus(tmp_path)
